@@ -11,6 +11,7 @@ from .homing import GainArrays, guard_current, initial_free_direction, reference
 from .rotations import matTvec, quat_normalize, rotmat_from_euler_zyx, rotmat_to_quat
 from .simulation import (COLUMNS, CURRENT_MODES, MODES, N_STATE, REACHED,
                          STATUS_TEXT, LoopConfig, run_closed_loop)
+from .plant_full import loop_arrays
 from .scenario import CurrentWarning, ScenarioError
 from .sensors import (M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED, M_PATH,
                       M_PEAK, M_DROPPED, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
@@ -86,6 +87,7 @@ def loop_config(sc, rng=None, current_table=None, vehicle=None):
         usbl_true=true_array(sc).arrays(), sensors=sensor_config(sc), mode=MODES[sc.mode],
         dt=float(sc.dt), control_steps=int(sc.control_steps), n_steps=n_steps,
         stop_radius=float(sc.stop_radius), log_every=int(sc.log_every),
+        **dict(zip(("plant_model", "full", "act"), loop_arrays(getattr(sc, "plant", None)))),
     )
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .plant_full import read_plant_section
 from .usbl import ARRAY_PRESETS, MEASUREMENT_MODELS, ReceiverArray
 from .vehicle import ParameterError, Vehicle
 
@@ -347,6 +348,7 @@ def _read_realism(top, control_period):
     us.finish()
     ac = top.sub("actuators")
     kw["saturation"] = ac.boolean("saturation", default=False)
+    ac.raw("model"), ac.raw("fin_max_angle_deg"), ac.raw("fin_max_rate_degps")  # plant_full
     ac.finish()
     un = top.sub("uncertainty")
     kw["uncertainty"] = un.number("fraction", default=0.0, low=0.0, high=0.9)
@@ -469,6 +471,7 @@ class Scenario:
     realism: Realism
     random: dict  # name -> Distribution, what each run of a campaign draws
     source: dict  # the parsed TOML, as the user wrote it
+    plant: object = None  # plant_full.PlantSpec: [plant] model, [actuators] model
 
     @property
     def control_steps(self):
@@ -495,6 +498,7 @@ def _read_vehicle(sec):
         if sec.has(key):
             base[key] = sec.raw(key)
     sec.raw("mass_kg")  # informational, allowed
+    sec.raw("full")  # the full model's tables: plant_full.read_plant_section
     merged = _Section(base, sec.name)
     for key in _VEHICLE_KEYS:
         if key not in base:
@@ -575,7 +579,7 @@ def load_scenario(source, name=None):
 
 _TOP_KEYS = ("name", "description", "vehicle", "array", "target", "initial", "current",
              "controller", "observer", "simulation", "sensors", "usbl", "actuators",
-             "uncertainty", "random")
+             "uncertainty", "random", "plant")
 
 
 def _build(data, default_name):
@@ -682,6 +686,9 @@ def _build(data, default_name):
             f"simulation.stop_radius_m: {stop_radius:g} m is inside R_min = {r_min:.6g} m of "
             f"condition {condition} for this vehicle and V_d, where the theorems do not hold; "
             "use a larger radius, or set simulation.allow_inside_r_min = true to accept it")
+    plant = read_plant_section(top.sub("plant"), _Section(data.get("actuators", {}), "actuators"),
+                               vs, mode, realism.uncertainty > 0 or realism.fixed_factors,
+                               realism.use_accel)
     rnd = top.sub("random")
     random_spec = _read_random(rnd, Vd, current)
     for key in ("description",):
@@ -695,5 +702,5 @@ def _build(data, default_name):
         current_mode=current_mode,
         k_obs=k_obs, current_estimate0_body=vc_hat0, mode=mode, dt=dt,
         control_period=control_period, t_max=t_max, stop_radius=stop_radius, r_min=r_min,
-        log_every=log_every, realism=realism, random=random_spec, source=data,
+        log_every=log_every, realism=realism, random=random_spec, source=data, plant=plant,
     )

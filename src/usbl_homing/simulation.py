@@ -28,6 +28,8 @@ from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIE
                       predict_step, saturate_inplace, true_position_body, usbl_fix)
 from .usbl import estimate_position, measure
 from .vehicle import N_PLANT, plant_derivative_into, plant_rates
+from .plant_full import (ACT_FINS, LOG_COLUMNS, N_FINS, N_LOG, PLANT_FULL, allocate,
+                         applied_for_log, full_rates, move_fins, rk4_full_inplace)
 
 CONTINUOUS = 0
 SAMPLED = 1
@@ -57,15 +59,16 @@ COLUMNS = (
     "z1", "z2", "z3_x", "z3_y", "z3_z", "z4_x", "z4_y", "z4_z", "V2",
     "vc_n", "vc_e", "vc_d", "vc_hat_n", "vc_hat_e", "vc_hat_d",
     "etil_n", "etil_e", "etil_d",
-)
+) + LOG_COLUMNS  # plant_full: applied forces/torques (tau_applied_*) and fin angles (fin_*)
 N_COLUMNS = len(COLUMNS)
 COL = {name: k for k, name in enumerate(COLUMNS)}
+LOG0 = COL[LOG_COLUMNS[0]]  # first plant_full column (a constant for the kernels)
 
 LoopConfig = namedtuple("LoopConfig", [
     "target", "current_table", "current_mode", "k_obs", "gains", "veh_plant", "veh_law", "usbl",
     "usbl_true", "sensors", "mode", "dt", "control_steps", "n_steps", "stop_radius",
-    "log_every",
-])
+    "log_every", "plant_model", "full", "act",
+])  # plant_model: plant_full.PLANT_*; full, act: plant_full.FullArrays, ActuatorArrays
 
 
 @njit
@@ -123,7 +126,11 @@ def evaluate(t, X, q_ref, cfg):
     dX = np.zeros(N_STATE)
     vc = np.empty(3)
     current_into(t, cfg.current_table, vc)
-    plant_derivative_into(X, tau, cfg.veh_plant, vc, dX)  # fills dX[0:13]
+    if cfg.plant_model == PLANT_FULL:  # ideal actuators (fins need the sampled loop)
+        tau6 = np.array([tau[0], 0.0, 0.0, tau[1], tau[2], tau[3]])
+        full_rates(X, tau6, np.zeros(N_FINS), False, cfg.full, vc, dX, np.empty(18))
+    else:
+        plant_derivative_into(X, tau, cfg.veh_plant, vc, dX)  # fills dX[0:13]
     dX[13:16] = cross(omega_g, X[13:16])
     if cfg.current_mode == CURRENT_OBSERVER:
         dX[16:22] = observer_derivative(X[16:22], e, v_r, omega, cfg.k_obs)
@@ -185,8 +192,9 @@ def rk4_plant(x, tau, dt, veh, current_ned):
 
 
 @njit
-def write_row(log, row, t, X, tau, rho, z, V2, target, current_table, current_mode):
-    """One row of COLUMNS (scalar copies: cheap to compile, no temporaries)."""
+def write_row(log, row, t, X, tau, rho, z, V2, target, current_table, current_mode, extra):
+    """One row of COLUMNS (scalar copies: cheap to compile, no temporaries); ``extra``: the
+    plant_full.LOG_COLUMNS values."""
     R = quat_to_rotmat(X[3:7])
     vc = np.empty(3)
     current_into(t, current_table, vc)
@@ -220,6 +228,8 @@ def write_row(log, row, t, X, tau, rho, z, V2, target, current_table, current_mo
     elif current_mode == CURRENT_KNOWN:
         for i in range(3):
             out[37 + i] = vc[i]
+    for i in range(N_LOG):
+        out[LOG0 + i] = extra[i]
 
 
 @njit
@@ -385,6 +395,16 @@ def fresh_run(X0, q_ref0):
 
 
 @njit
+def ideal_applied(tau, extra):
+    """The log's applied columns for ideal actuators: τ itself, no fins."""
+    for i in range(N_LOG):
+        extra[i] = 0.0
+    extra[0] = tau[0]
+    for i in range(3):
+        extra[3 + i] = tau[1 + i]
+
+
+@njit
 def run_continuous(X0, q_ref0, cfg, log):
     """The paper's idealisation: law and observer inside every RK4 stage. Returns
     (rows written, status, steps taken, final state, metrics)."""
@@ -393,14 +413,16 @@ def run_continuous(X0, q_ref0, cfg, log):
     step = 0
     p_old = np.empty(3)
     stop_radius, n_steps, log_every = cfg.stop_radius, cfg.n_steps, cfg.log_every
+    extra = np.zeros(N_LOG)
     while True:
         t = step * cfg.dt
         k1, tau, q, z, V2, rho = evaluate(t, X, q_ref, cfg)  # the log's values and RK4's k1
         q_ref = q
         done, status = termination(step, t, X, rho, V2, stop_radius, n_steps, metrics)
         if (step % log_every == 0 or done) and row < log.shape[0]:
+            ideal_applied(tau, extra)
             write_row(log, row, t, X, tau, rho, z, V2, cfg.target, cfg.current_table,
-                      cfg.current_mode)
+                      cfg.current_mode, extra)
             row += 1
         if done:
             return row, status, step, X, metrics
@@ -433,6 +455,13 @@ def run_sampled(X0, q_ref0, cfg, log, rng):
     path = 0.0
     constant_current = table.shape[0] == 1
     current_into(0.0, table, vc)
+    full = cfg.plant_model == PLANT_FULL
+    fins_on = cfg.act.model == ACT_FINS
+    tau6 = np.zeros(6)  # full plant: thrust and moments applied directly (plant_full.allocate)
+    fins = np.zeros(N_FINS)  # fin angles, rad
+    fin_cmd = np.zeros(N_FINS)
+    scratch = np.empty(18)
+    extra = np.zeros(N_LOG)
     done = False
     status = TIME_OUT
     while True:
@@ -444,6 +473,8 @@ def run_sampled(X0, q_ref0, cfg, log, rng):
         if step % control_steps == 0:
             tau, q, z, V2, rho = control_instant(t, X, q_ref, tau, link, metrics, cfg, rng)
             q_ref = q
+            if full:
+                allocate(tau, x[7], cfg.act, tau6, fin_cmd)
             # the state only matters to the law at its instants: check it there
             done, status = termination(step, t, X, rho, V2, stop_radius, n_steps, metrics)
             for i in range(4):
@@ -453,8 +484,14 @@ def run_sampled(X0, q_ref0, cfg, log, rng):
         if step >= n_steps:
             done = True
         if (step % log_every == 0 or done) and row < log.shape[0]:
+            if full:
+                applied_for_log(x, tau6, fins, fins_on, cfg.full, extra[0:6])
+                for i in range(N_FINS):
+                    extra[6 + i] = fins[i]
+            else:
+                ideal_applied(tau, extra)
             write_row(log, row, t, X, tau, rho, z, V2, cfg.target, cfg.current_table,
-                      cfg.current_mode)
+                      cfg.current_mode, extra)
             row += 1
         if done:
             metrics[M_PATH] = path
@@ -462,7 +499,12 @@ def run_sampled(X0, q_ref0, cfg, log, rng):
         p0, p1, p2 = x[0], x[1], x[2]
         if not constant_current:
             current_into(t + 0.5 * dt, table, vc)
-        rk4_plant_inplace(x, tau, dt, veh, vc, work)
+        if full:
+            rk4_full_inplace(x, tau6, fins, fins_on, dt, cfg.full, vc, work, scratch)
+            if fins_on:
+                move_fins(fins, fin_cmd, dt, cfg.act)
+        else:
+            rk4_plant_inplace(x, tau, dt, veh, vc, work)
         path += np.sqrt((x[0] - p0) ** 2 + (x[1] - p1) ** 2 + (x[2] - p2) ** 2)
         for i in range(4):
             metrics[M_EFFORT + i] += tau[i] * tau[i] * dt

@@ -1,0 +1,671 @@
+"""The full 6-DOF truth plant and its fin / propeller actuators (issue 14).
+
+The law keeps its reduced model (2)/(17); this module is the plant a real vehicle would be:
+
+    M ν̇_r = -C_RB(ν_r)ν_r - C_A(ν_r)ν_r + τ_hyd(ν_r) + τ_cf(ν_r) - g(q) + τ_act
+
+with ν_r = [v_r, ω] (water-relative, body, at the body origin), ``M = M_RB + M_A`` (6x6, with
+the off-diagonal rigid-body terms m S(r_G) and the added-mass couplings such as Y_ṙ, Z_q̇),
+C(ν)ν in Kirchhoff's form for a symmetric 6x6 matrix (Fossen 2021, Thm. 3.2; for a diagonal M it
+is the -S(ω)Mv_r, -S(v_r)Mv_r - S(ω)Jω of (2)), τ_hyd the source's derivative table (linear,
+bilinear ν_j ν_k and ν_j|ν_j| terms), τ_cf a strip-theory cross-flow integral, g the weight at
+r_G and the buoyancy at r_B. With a constant current, M_RB ν̇ + C_RB(ν)ν = M_RB ν̇_r +
+C_RB(ν_r)ν_r, so the rigid-body terms may be written in ν_r as (17) does. The plant state is
+the same 13 floats as the reduced plant's (vehicle.py); fin angles are a separate 4-float state.
+
+Data: the ``[full]`` tables of the vehicle TOML files (derivation and sources in
+docs/vehicles.md); a user vehicle gives the same tables as ``[vehicle.full]``.
+"""
+
+import re
+from collections import namedtuple
+from dataclasses import dataclass
+from importlib import resources
+
+import numpy as np
+
+from ._jit import njit, njit_inline
+from .vehicle import N_PLANT, ParameterError
+
+PLANT_REDUCED = 0
+PLANT_FULL = 1
+PLANT_MODELS = {"reduced": PLANT_REDUCED, "full": PLANT_FULL}
+ACT_IDEAL = 0
+ACT_FINS = 1
+ACTUATOR_MODELS = {"ideal": ACT_IDEAL, "fins": ACT_FINS}
+
+DOF = "XYZKMN"  # force / moment letters
+VEL = "uvwpqr"  # velocity letters
+# Fin channels: rudder (yaw), stern planes (pitch), bow planes (pitch, ganged to the stern
+# planes), differential stern planes (roll).
+FIN_CHANNELS = ("r", "s", "b", "d")
+FIN_NAMES = ("fin_rudder", "fin_stern", "fin_bow", "fin_roll")
+N_FINS = 4
+APPLIED_NAMES = ("tau_applied_u", "tau_applied_v", "tau_applied_w", "tau_applied_p",
+                 "tau_applied_q", "tau_applied_r")
+# Columns appended at the end of simulation.COLUMNS.
+LOG_COLUMNS = APPLIED_NAMES + FIN_NAMES
+N_LOG = len(LOG_COLUMNS)
+# Cross-flow strips of the midpoint rule (MSS npsauv.m uses 11 points L/10 apart).
+N_STRIPS = 20
+U_FLOOR = 1e-3  # m/s: the allocation divides by max(u², U_FLOOR²)
+
+# The arrays the compiled kernels take (float64 throughout; one numba type for every plant).
+FullArrays = namedtuple("FullArrays", [
+    "Minv", "MRB", "MA", "use_CA", "lin", "bil", "qabs",
+    "cf_x", "cf_y", "cf_z", "W", "B", "r_G", "r_B",
+    "fin_uu", "fin_uu2", "fin_uv", "fin_uu_n", "fin_uu2_n", "fin_uv_n", "wake_bil",
+    "has_wake", "wake_eta", "wake_ct", "wake_r2cd0",
+])
+ActuatorArrays = namedtuple("ActuatorArrays", [
+    "model", "max_angle", "max_rate", "max_thrust", "gang", "k_prop", "b_yaw", "b_pitch",
+    "b_roll",
+])
+
+
+# ---------------------------------------------------------------- reading the tables
+
+def _scales(units, rho, L):
+    """Dimensional factor of a coefficient, from the prime system (Fossen 2021, App. D):
+    ½ρL^n with n = 2 (force) or 3 (moment), +1 for each angular rate in the term; added mass
+    ½ρL³ (+1 for each rotational index). ``units = "SI"``: 1."""
+    if units == "SI":
+        return lambda base, n_rot: 1.0
+    return lambda base, n_rot: 0.5 * rho * L ** (base + n_rot)
+
+
+_TERM = re.compile(r"^([XYZKMN])_([uvwpqr])(?:([uvwpqr])|\|([uvwpqr])\|)?$")
+_FIN = re.compile(r"^([XYZKMN])_(u[uvwpqr])_d([rsbd])(2)?$")
+_ADDED = re.compile(r"^([XYZKMN])_([uvwpqr])dot$")
+
+
+def _num(where, val):
+    if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val):
+        raise ParameterError(where, f"must be a finite number, got {val!r}")
+    return float(val)
+
+
+def _table(data, key, where, required=True):
+    val = data.get(key)
+    if val is None:
+        if required:
+            raise ParameterError(f"{where}.{key}", "required table")
+        return {}
+    if not isinstance(val, dict):
+        raise ParameterError(f"{where}.{key}", "must be a table")
+    return val
+
+
+def _derivatives(tab, where, scale, lin, bil, qabs, allow_linear):
+    """Fill lin (6x6), bil (6x6x6, j <= k) and qabs (6x6) from keys such as ``Y_uv``
+    (Y += c u v), ``N_r|r|`` (N += c r|r|) and ``X_u`` (X += c u)."""
+    for key, val in tab.items():
+        m = _TERM.match(key)
+        f = f"{where}.{key}"
+        if not m or (m.group(3) is None and m.group(4) is not None and m.group(4) != m.group(2)):
+            raise ParameterError(f, "unknown term; write F_ab (c a b), F_a|a| (c a|a|) or F_a "
+                                    "(c a) with F in X Y Z K M N and a, b in u v w p q r")
+        c = _num(f, val)
+        i = DOF.index(m.group(1))
+        base = 2 if i < 3 else 3
+        j = VEL.index(m.group(2))
+        if m.group(3):
+            k = VEL.index(m.group(3))
+            j, k = min(j, k), max(j, k)
+            bil[i, j, k] += c * scale(base, (j >= 3) + (k >= 3))
+        elif m.group(4):
+            qabs[i, j] += c * scale(base, 2 * (j >= 3))
+        else:
+            if not allow_linear:
+                raise ParameterError(f, "linear terms need units = \"SI\" (a primed linear term "
+                                        "needs a reference speed)")
+            lin[i, j] += c
+
+
+@dataclass(frozen=True, eq=False)
+class FullModel:
+    """A vehicle's complete 6-DOF model, dimensional (SI), about the body origin."""
+
+    name: str
+    M_RB: np.ndarray  # 6x6
+    M_A: np.ndarray  # 6x6
+    added_mass_coriolis: bool
+    lin: np.ndarray  # 6x6
+    bil: np.ndarray  # 6x6x6
+    qabs: np.ndarray  # 6x6
+    crossflow: tuple  # (x stations, ½ρ Cd_y H dx, ½ρ Cd_z B dx), or empty arrays
+    weight_N: float
+    buoyancy_N: float
+    r_G: np.ndarray
+    r_B: np.ndarray
+    fins: dict  # arrays of the fin terms (see arrays())
+    fin_max_angle: float  # rad
+    fin_max_rate: float  # rad/s
+    pitch_gang: float  # bow-plane angle per stern-plane angle
+    max_thrust_N: float
+    prop_torque_per_thrust: float  # m (K = k T)
+    wake: tuple  # (has_wake, eta coefficient, ct, ½ρL² C_d0), Healey's ε
+
+    @property
+    def M(self):
+        return self.M_RB + self.M_A
+
+    def arrays(self):
+        x, cy, cz = self.crossflow
+        f = self.fins
+        return FullArrays(
+            Minv=np.linalg.inv(self.M), MRB=self.M_RB.copy(), MA=self.M_A.copy(),
+            use_CA=1.0 if self.added_mass_coriolis else 0.0, lin=self.lin.copy(),
+            bil=self.bil.copy(), qabs=self.qabs.copy(), cf_x=x.copy(), cf_y=cy.copy(),
+            cf_z=cz.copy(), W=float(self.weight_N), B=float(self.buoyancy_N),
+            r_G=self.r_G.copy(), r_B=self.r_B.copy(), fin_uu=f["uu"].copy(),
+            fin_uu2=f["uu2"].copy(), fin_uv=f["uv"].copy(), fin_uu_n=f["uu_n"].copy(),
+            fin_uu2_n=f["uu2_n"].copy(), fin_uv_n=f["uv_n"].copy(),
+            wake_bil=f["wake"].copy(), has_wake=float(self.wake[0]),
+            wake_eta=float(self.wake[1]), wake_ct=float(self.wake[2]),
+            wake_r2cd0=float(self.wake[3]))
+
+    def actuator_arrays(self, model, max_angle=None, max_rate=None):
+        """The allocation's data: pitch, yaw and roll moment per (u² rad) of the channels."""
+        uu = self.fins["uu"]
+        return ActuatorArrays(
+            model=int(model), max_angle=float(self.fin_max_angle if max_angle is None
+                                              else max_angle),
+            max_rate=float(self.fin_max_rate if max_rate is None else max_rate),
+            max_thrust=float(self.max_thrust_N), gang=float(self.pitch_gang),
+            k_prop=float(self.prop_torque_per_thrust), b_yaw=float(uu[0, 5]),
+            b_pitch=float(uu[1, 4] + self.pitch_gang * uu[2, 4]), b_roll=float(uu[3, 3]))
+
+
+def _skew(a):
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+def _vec(where, data, key, n, default=None):
+    val = data.get(key, default)
+    try:
+        arr = np.array(val, dtype=float)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise ParameterError(f"{where}.{key}", f"must be a list of {n} finite numbers, "
+                                               f"got {val!r}")
+    return arr
+
+
+_FULL_KEYS = {"citation", "units", "rho_kgm3", "length_m", "weight_N", "buoyancy_N",
+              "gravity_mps2", "inertia_kgm2", "products_of_inertia_kgm2",
+              "center_of_gravity_m", "center_of_buoyancy_m", "added_mass_coriolis",
+              "added_mass", "derivatives", "crossflow", "fins", "propeller", "propeller_wake"}
+
+
+def full_model_from_table(data, where="vehicle.full", name="custom"):
+    """A FullModel from a ``[full]`` table (see the vehicle TOML files for the layout)."""
+    if not isinstance(data, dict):
+        raise ParameterError(where, "must be a table")
+    unknown = sorted(set(data) - _FULL_KEYS)
+    if unknown:
+        raise ParameterError(f"{where}.{unknown[0]}", "unknown key; allowed: "
+                             + ", ".join(sorted(_FULL_KEYS)))
+    units = data.get("units", "SI")
+    if units not in ("SI", "prime"):
+        raise ParameterError(f"{where}.units", f"must be \"SI\" or \"prime\", got {units!r}")
+    rho = _num(f"{where}.rho_kgm3", data.get("rho_kgm3", 1025.0))
+    L = _num(f"{where}.length_m", data.get("length_m", float("nan")) if units == "prime"
+             else data.get("length_m", 1.0))
+    if rho <= 0 or L <= 0:
+        raise ParameterError(f"{where}.length_m", "rho_kgm3 and length_m must be > 0")
+    g = _num(f"{where}.gravity_mps2", data.get("gravity_mps2", 9.81))
+    W = _num(f"{where}.weight_N", data.get("weight_N"))
+    B = _num(f"{where}.buoyancy_N", data.get("buoyancy_N", W))
+    if W <= 0 or B < 0 or g <= 0:
+        raise ParameterError(f"{where}.weight_N", "weight_N and gravity_mps2 must be > 0, "
+                                                  "buoyancy_N >= 0")
+    m = W / g
+    Ix, Iy, Iz = _vec(where, data, "inertia_kgm2", 3)
+    Ixy, Iyz, Ixz = _vec(where, data, "products_of_inertia_kgm2", 3, [0.0, 0.0, 0.0])
+    r_G = _vec(where, data, "center_of_gravity_m", 3, [0.0, 0.0, 0.0])
+    r_B = _vec(where, data, "center_of_buoyancy_m", 3, [0.0, 0.0, 0.0])
+    I_O = np.array([[Ix, -Ixy, -Ixz], [-Ixy, Iy, -Iyz], [-Ixz, -Iyz, Iz]])
+    M_RB = np.zeros((6, 6))
+    M_RB[0:3, 0:3] = m * np.eye(3)
+    M_RB[0:3, 3:6] = -m * _skew(r_G)
+    M_RB[3:6, 0:3] = m * _skew(r_G)
+    M_RB[3:6, 3:6] = I_O
+    scale = _scales(units, rho, L)
+
+    M_A = np.zeros((6, 6))
+    for key, val in _table(data, "added_mass", where).items():
+        mm = _ADDED.match(key)
+        f = f"{where}.added_mass.{key}"
+        if not mm:
+            raise ParameterError(f, "unknown term; write F_adot (F in X Y Z K M N, a in u v w "
+                                    "p q r), e.g. Y_rdot")
+        i, j = DOF.index(mm.group(1)), VEL.index(mm.group(2))
+        M_A[i, j] = -_num(f, val) * scale(3, (i >= 3) + (j >= 3))
+    if not np.allclose(M_A, M_A.T, rtol=1e-9, atol=1e-12):
+        i, j = np.argwhere(~np.isclose(M_A, M_A.T, rtol=1e-9, atol=1e-12))[0]
+        raise ParameterError(f"{where}.added_mass.{DOF[i]}_{VEL[j]}dot",
+                             f"must equal {DOF[j]}_{VEL[i]}dot (M_A symmetric)")
+    M = M_RB + M_A
+    eig = np.linalg.eigvalsh(0.5 * (M + M.T))
+    if eig[0] <= 0:
+        raise ParameterError(f"{where}.added_mass", "M_RB + M_A must be positive definite "
+                                                    f"(smallest eigenvalue {eig[0]:.6g})")
+
+    lin, bil, qabs = np.zeros((6, 6)), np.zeros((6, 6, 6)), np.zeros((6, 6))
+    _derivatives(_table(data, "derivatives", where), f"{where}.derivatives", scale, lin, bil,
+                 qabs, allow_linear=units == "SI")
+
+    cf = _table(data, "crossflow", where, required=False)
+    x = cy = cz = np.zeros(0)
+    if cf:
+        cw = f"{where}.crossflow"
+        bad = sorted(set(cf) - {"Cd_y", "Cd_z", "height_m", "width_m"})
+        if bad:
+            raise ParameterError(f"{cw}.{bad[0]}", "unknown key; allowed: Cd_y, Cd_z, "
+                                                   "height_m, width_m")
+        vals = {k: _num(f"{cw}.{k}", cf.get(k)) for k in ("Cd_y", "Cd_z", "height_m", "width_m")}
+        dx = L / N_STRIPS
+        x = -L / 2 + dx * (np.arange(N_STRIPS) + 0.5)
+        cy = np.full(N_STRIPS, 0.5 * rho * vals["Cd_y"] * vals["height_m"] * dx)
+        cz = np.full(N_STRIPS, 0.5 * rho * vals["Cd_z"] * vals["width_m"] * dx)
+
+    fins = {"uu": np.zeros((N_FINS, 6)), "uu2": np.zeros((N_FINS, 6)),
+            "uv": np.zeros((N_FINS, 6, 6)), "uu_n": np.zeros((N_FINS, 6)),
+            "uu2_n": np.zeros((N_FINS, 6)), "uv_n": np.zeros((N_FINS, 6, 6)),
+            "wake": np.zeros((6, 6, 6))}
+    ft = _table(data, "fins", where, required=False)
+    fw = f"{where}.fins"
+    fin_keys = {"max_angle_deg", "max_rate_degps", "pitch_gang", "coefficients",
+                "wake_coefficients"}
+    bad = sorted(set(ft) - fin_keys)
+    if bad:
+        raise ParameterError(f"{fw}.{bad[0]}", "unknown key; allowed: " + ", ".join(
+            sorted(fin_keys)))
+    for tab_key, suffix in (("coefficients", ""), ("wake_coefficients", "_n")):
+        for key, val in _table(ft, tab_key, fw, required=False).items():
+            mm = _FIN.match(key)
+            f = f"{fw}.{tab_key}.{key}"
+            if not mm:
+                raise ParameterError(f, "unknown term; write F_uu_dC (c u² δ), F_uu_dC2 "
+                                        "(c u² δ²) or F_ua_dC (c u a δ) with C in r s b d")
+            i = DOF.index(mm.group(1))
+            c = FIN_CHANNELS.index(mm.group(3))
+            j = VEL.index(mm.group(2)[1])
+            val = _num(f, val) * scale(2 if i < 3 else 3, j >= 3)
+            if j == 0:
+                fins[("uu2" if mm.group(4) else "uu") + suffix][c, i] += val
+            elif mm.group(4):
+                raise ParameterError(f, "squared deflections only as F_uu_dC2")
+            else:
+                fins["uv" + suffix][c, i, j] += val
+    max_angle = np.deg2rad(_num(f"{fw}.max_angle_deg", ft.get("max_angle_deg", 20.0)))
+    max_rate = np.deg2rad(_num(f"{fw}.max_rate_degps", ft.get("max_rate_degps", 30.0)))
+    gang = _num(f"{fw}.pitch_gang", ft.get("pitch_gang", 0.0))
+
+    pt = _table(data, "propeller", where, required=False)
+    pw = f"{where}.propeller"
+    bad = sorted(set(pt) - {"max_thrust_N", "torque_per_thrust_m", "model", "eta_per_radps",
+                            "thrust_coefficient", "drag_coefficient", "max_rpm"})
+    if bad:
+        raise ParameterError(f"{pw}.{bad[0]}", "unknown key")
+    wake = (0.0, 0.0, 0.0, 0.0)
+    if pt.get("model", "thrust") == "healey":
+        # Healey & Lienard: thrust ½ρL² C_d0 (η_c n)|η_c n|, η = η_c n / u; C_t = c_t L² |η|η / 2
+        eta_c = _num(f"{pw}.eta_per_radps", pt.get("eta_per_radps"))
+        ct = _num(f"{pw}.thrust_coefficient", pt.get("thrust_coefficient")) * L * L / 2
+        r2cd0 = 0.5 * rho * L * L * _num(f"{pw}.drag_coefficient", pt.get("drag_coefficient"))
+        n_max = _num(f"{pw}.max_rpm", pt.get("max_rpm")) * 2 * np.pi / 60
+        max_thrust = r2cd0 * (eta_c * n_max) ** 2
+        wake = (1.0, eta_c, ct, r2cd0)
+        wt = _table(data, "propeller_wake", where, required=False)
+        scratch_l, scratch_q = np.zeros((6, 6)), np.zeros((6, 6))
+        _derivatives(wt, f"{where}.propeller_wake", scale, scratch_l, fins["wake"], scratch_q,
+                     allow_linear=False)
+        if np.any(scratch_q):
+            raise ParameterError(f"{where}.propeller_wake", "only F_ab terms (times ε)")
+    elif pt.get("model", "thrust") == "thrust":
+        max_thrust = _num(f"{pw}.max_thrust_N", pt.get("max_thrust_N", float("inf")))
+    else:
+        raise ParameterError(f"{pw}.model", f"must be \"thrust\" or \"healey\", "
+                                            f"got {pt.get('model')!r}")
+    k_prop = _num(f"{pw}.torque_per_thrust_m", pt.get("torque_per_thrust_m", 0.0))
+    return FullModel(
+        name=name, M_RB=M_RB, M_A=M_A,
+        added_mass_coriolis=bool(data.get("added_mass_coriolis", False)), lin=lin, bil=bil,
+        qabs=qabs, crossflow=(x, cy, cz), weight_N=W, buoyancy_N=B, r_G=r_G, r_B=r_B,
+        fins=fins, fin_max_angle=float(max_angle), fin_max_rate=float(max_rate),
+        pitch_gang=gang, max_thrust_N=float(max_thrust), prop_torque_per_thrust=k_prop,
+        wake=wake)
+
+
+def preset_full_model(preset):
+    """The FullModel of a shipped vehicle preset (its ``[full]`` tables)."""
+    import tomllib
+    path = resources.files("usbl_homing") / "vehicles" / f"{preset}.toml"
+    data = tomllib.loads(path.read_text())
+    if "full" not in data:
+        raise ParameterError("plant.model", f"vehicle preset {preset!r} has no [full] tables")
+    return full_model_from_table(data["full"], where=f"vehicles/{preset}.toml: full",
+                                 name=preset)
+
+
+def empty_arrays():
+    """Placeholder FullArrays / ActuatorArrays for a reduced plant (one numba type)."""
+    z6, z66 = np.zeros(6), np.zeros((6, 6))
+    fa = FullArrays(
+        Minv=np.eye(6), MRB=np.eye(6), MA=z66.copy(), use_CA=0.0, lin=z66.copy(),
+        bil=np.zeros((6, 6, 6)), qabs=z66.copy(), cf_x=np.zeros(0), cf_y=np.zeros(0),
+        cf_z=np.zeros(0), W=0.0, B=0.0, r_G=np.zeros(3), r_B=np.zeros(3),
+        fin_uu=np.zeros((N_FINS, 6)), fin_uu2=np.zeros((N_FINS, 6)),
+        fin_uv=np.zeros((N_FINS, 6, 6)), fin_uu_n=np.zeros((N_FINS, 6)),
+        fin_uu2_n=np.zeros((N_FINS, 6)), fin_uv_n=np.zeros((N_FINS, 6, 6)),
+        wake_bil=np.zeros((6, 6, 6)), has_wake=0.0, wake_eta=0.0, wake_ct=0.0,
+        wake_r2cd0=0.0)
+    del z6
+    act = ActuatorArrays(model=ACT_IDEAL, max_angle=0.0, max_rate=0.0, max_thrust=0.0,
+                         gang=0.0, k_prop=0.0, b_yaw=0.0, b_pitch=0.0, b_roll=0.0)
+    return fa, act
+
+
+# ---------------------------------------------------------------- scenario keys
+
+@dataclass(frozen=True)
+class PlantSpec:
+    """What ``[plant]`` and ``[actuators]`` chose: the plant model and the actuator model."""
+
+    model: str = "reduced"
+    actuators: str = "ideal"
+    full: FullModel = None
+    fin_max_angle: float = None  # rad, an override of the vehicle's value
+    fin_max_rate: float = None  # rad/s
+
+
+def read_plant_section(plant, actuators, vehicle, mode, uncertainty, accelerometer):
+    """Read ``[plant] model`` and ``[actuators] model / fin_max_angle_deg /
+    fin_max_rate_degps`` from scenario sections (scenario._Section objects) and the vehicle
+    section (for ``vehicle.preset`` or a user's ``[vehicle.full]``). Returns a PlantSpec; raises
+    ValueError subclasses naming the field."""
+    from .scenario import ScenarioError
+    model = plant.choice("model", tuple(PLANT_MODELS), default="reduced")
+    plant.finish()
+    act = actuators.choice("model", tuple(ACTUATOR_MODELS), default="ideal")
+    max_angle = max_rate = None
+    if actuators.has("fin_max_angle_deg"):
+        max_angle = np.deg2rad(actuators.number("fin_max_angle_deg", low=0.0, low_open=True,
+                                                high=90.0))
+    if actuators.has("fin_max_rate_degps"):
+        max_rate = np.deg2rad(actuators.number("fin_max_rate_degps", low=0.0, low_open=True))
+    if model == "reduced":
+        if act != "ideal":
+            raise ScenarioError("actuators.model: \"fins\" needs plant.model = \"full\" (fins "
+                                "act through the full model's u² force terms)")
+        if max_angle is not None or max_rate is not None:
+            raise ScenarioError("actuators.fin_max_angle_deg: only with actuators.model = "
+                                "\"fins\"")
+        return PlantSpec()
+    if act != "fins" and (max_angle is not None or max_rate is not None):
+        raise ScenarioError("actuators.fin_max_angle_deg: only with actuators.model = \"fins\"")
+    if act == "fins" and mode != "sampled":
+        raise ScenarioError("actuators.model: \"fins\" needs simulation.mode = \"sampled\" (fin "
+                            "angles are rate-limited states updated between plant steps)")
+    if uncertainty:
+        raise ScenarioError("uncertainty.fraction: the ±fraction draws perturb the reduced "
+                            "plant only; with plant.model = \"full\" set it to 0 (the full "
+                            "model is itself the departure from the law's nominal model)")
+    if accelerometer:
+        raise ScenarioError("sensors.accelerometer: not available with plant.model = \"full\" "
+                            "(the accelerometer is modelled from the reduced plant)")
+    try:
+        if vehicle.has("full"):
+            full = full_model_from_table(vehicle.raw("full"), "vehicle.full")
+        elif vehicle.has("preset"):
+            full = preset_full_model(vehicle.raw("preset"))
+        else:
+            raise ScenarioError("vehicle.full: required with plant.model = \"full\" (the "
+                                "preset's or your own coefficient tables)")
+    except ParameterError as exc:
+        raise ScenarioError(str(exc)) from None
+    if act == "fins" and not np.any(full.fins["uu"]):
+        raise ScenarioError("vehicle.full.fins: actuators.model = \"fins\" needs fin "
+                            "coefficients")
+    return PlantSpec(model=model, actuators=act, full=full, fin_max_angle=max_angle,
+                     fin_max_rate=max_rate)
+
+
+def loop_arrays(spec):
+    """(plant_model, FullArrays, ActuatorArrays) for simulation.LoopConfig."""
+    if spec is None or spec.model == "reduced":
+        fa, act = empty_arrays()
+        return PLANT_REDUCED, fa, act
+    act = spec.full.actuator_arrays(ACTUATOR_MODELS[spec.actuators], spec.fin_max_angle,
+                                    spec.fin_max_rate)
+    return PLANT_FULL, spec.full.arrays(), act
+
+
+# ---------------------------------------------------------------- the compiled model
+
+@njit_inline
+def actuator_forces(u, nu, tau6, fins, eps_on, fa, out):
+    """Generalized force of the actuators into ``out`` (6): ``tau6`` (thrust and moments
+    applied directly) plus the fin terms (u² δ, u² δ², u ν_j δ) and, with Healey's propeller,
+    the wake terms times ε (Healey & Lienard 1993, as in MSS npsauv.m)."""
+    eps = 0.0
+    if eps_on and fa.has_wake > 0.0:
+        # thrust T = ½ρL²C_d0 (η_c n)|η_c n|  ->  η = η_c n / u
+        T = tau6[0]
+        en = np.sqrt(abs(T) / fa.wake_r2cd0)
+        uu = u if abs(u) > U_FLOOR else (U_FLOOR if u >= 0.0 else -U_FLOOR)
+        eta = (en if T >= 0.0 else -en) / uu
+        ct = fa.wake_ct * abs(eta) * eta
+        sgn = (1.0 if T >= 0.0 else -1.0) * (1.0 if uu >= 0.0 else -1.0)
+        eps = -1.0 + sgn * (np.sqrt(ct + 1.0) - 1.0) / (np.sqrt(fa.wake_ct + 1.0) - 1.0)
+        if ct + 1.0 < 0.0:
+            eps = -1.0
+    u2 = u * u
+    for i in range(6):
+        f = tau6[i]
+        for c in range(N_FINS):
+            d = fins[c]
+            if d != 0.0:
+                f += (fa.fin_uu[c, i] + eps * fa.fin_uu_n[c, i]) * u2 * d
+                f += (fa.fin_uu2[c, i] + eps * fa.fin_uu2_n[c, i]) * u2 * d * d
+                for j in range(1, 6):
+                    f += (fa.fin_uv[c, i, j] + eps * fa.fin_uv_n[c, i, j]) * u * nu[j] * d
+        if eps != 0.0:
+            for j in range(6):
+                for k in range(j, 6):
+                    f += eps * fa.wake_bil[i, j, k] * nu[j] * nu[k]
+        out[i] = f
+
+
+@njit_inline
+def _coriolis_sub(Mx, nu, f):
+    """f -= C(ν)ν for a symmetric 6x6 Mx in Kirchhoff's form: h = Mx ν,
+    C(ν)ν = [ω × h1; v × h1 + ω × h2] (Fossen 2021, Thm. 3.2)."""
+    h0 = h1 = h2 = h3 = h4 = h5 = 0.0
+    for j in range(6):
+        h0 += Mx[0, j] * nu[j]
+        h1 += Mx[1, j] * nu[j]
+        h2 += Mx[2, j] * nu[j]
+        h3 += Mx[3, j] * nu[j]
+        h4 += Mx[4, j] * nu[j]
+        h5 += Mx[5, j] * nu[j]
+    u, v, w, p, q, r = nu[0], nu[1], nu[2], nu[3], nu[4], nu[5]
+    f[0] -= q * h2 - r * h1
+    f[1] -= r * h0 - p * h2
+    f[2] -= p * h1 - q * h0
+    f[3] -= (v * h2 - w * h1) + (q * h5 - r * h4)
+    f[4] -= (w * h0 - u * h2) + (r * h3 - p * h5)
+    f[5] -= (u * h1 - v * h0) + (p * h4 - q * h3)
+
+
+@njit_inline
+def full_rates(x, tau6, fins, eps_on, fa, current_ned, out, s):
+    """ẋ of the full plant into ``out`` (13); ``s`` is scratch (>= 18 floats). Kinematics as in
+    vehicle.plant_rates (ṗ = R v_r + v_c, q̇ = ½ q ⊗ [0, ω])."""
+    qw, qx, qy, qz = x[3], x[4], x[5], x[6]
+    R00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    R01 = 2.0 * (qx * qy - qw * qz)
+    R02 = 2.0 * (qx * qz + qw * qy)
+    R10 = 2.0 * (qx * qy + qw * qz)
+    R11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    R12 = 2.0 * (qy * qz - qw * qx)
+    R20 = 2.0 * (qx * qz - qw * qy)
+    R21 = 2.0 * (qy * qz + qw * qx)
+    R22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    u, v, w = x[7], x[8], x[9]
+    p, q, r = x[10], x[11], x[12]
+    out[0] = R00 * u + R01 * v + R02 * w + current_ned[0]
+    out[1] = R10 * u + R11 * v + R12 * w + current_ned[1]
+    out[2] = R20 * u + R21 * v + R22 * w + current_ned[2]
+    out[3] = 0.5 * (-qx * p - qy * q - qz * r)
+    out[4] = 0.5 * (qw * p + qy * r - qz * q)
+    out[5] = 0.5 * (qw * q - qx * r + qz * p)
+    out[6] = 0.5 * (qw * r + qx * q - qy * p)
+    nu = s[0:6]
+    f = s[6:12]
+    g = s[12:18]
+    for i in range(6):
+        nu[i] = x[7 + i]
+    actuator_forces(u, nu, tau6, fins, eps_on, fa, f)
+    # -C_RB(ν_r)ν_r, and -C_A(ν_r)ν_r unless the derivatives already hold it
+    _coriolis_sub(fa.MRB, nu, f)
+    if fa.use_CA > 0.0:
+        _coriolis_sub(fa.MA, nu, f)
+    # the derivative table: linear, bilinear ν_j ν_k (j <= k) and ν_j|ν_j|
+    for i in range(6):
+        acc = 0.0
+        for j in range(6):
+            nj = nu[j]
+            acc += (fa.lin[i, j] + fa.qabs[i, j] * abs(nj)) * nj
+            for k in range(j, 6):
+                acc += fa.bil[i, j, k] * nj * nu[k]
+        f[i] += acc
+    # cross-flow drag, strip theory: local (v + x r, w - x q), each c v_l|v_l|
+    for k in range(fa.cf_x.shape[0]):
+        xs = fa.cf_x[k]
+        vl = v + xs * r
+        wl = w - xs * q
+        dy = -fa.cf_y[k] * vl * abs(vl)
+        dz = -fa.cf_z[k] * wl * abs(wl)
+        f[1] += dy
+        f[2] += dz
+        f[4] -= xs * dz
+        f[5] += xs * dy
+    # weight W at r_G, buoyancy B at r_B (NED z down): body-frame e3 = [R20, R21, R22]
+    W, B, rG, rB = fa.W, fa.B, fa.r_G, fa.r_B
+    f[0] += (W - B) * R20
+    f[1] += (W - B) * R21
+    f[2] += (W - B) * R22
+    f[3] += W * (rG[1] * R22 - rG[2] * R21) - B * (rB[1] * R22 - rB[2] * R21)
+    f[4] += W * (rG[2] * R20 - rG[0] * R22) - B * (rB[2] * R20 - rB[0] * R22)
+    f[5] += W * (rG[0] * R21 - rG[1] * R20) - B * (rB[0] * R21 - rB[1] * R20)
+    for i in range(6):
+        acc = 0.0
+        for j in range(6):
+            acc += fa.Minv[i, j] * f[j]
+        g[i] = acc
+    for i in range(6):
+        out[7 + i] = g[i]
+
+
+@njit
+def full_derivative(x, tau6, fins, eps_on, fa, current_ned):
+    """ẋ of the full plant as a new array (tests and linearisation)."""
+    out = np.empty(N_PLANT)
+    full_rates(x, tau6, fins, eps_on, fa, current_ned, out, np.empty(18))
+    return out
+
+
+@njit
+def rk4_full_inplace(x, tau6, fins, eps_on, dt, fa, current_ned, work, s):
+    """One RK4 step of the full plant in place, inputs and fin angles held (as
+    simulation.rk4_plant_inplace); ``work`` (5, 13) and ``s`` (18) are scratch."""
+    acc, k, xt = work[0], work[1], work[4]
+    for i in range(N_PLANT):
+        xt[i] = x[i]
+        acc[i] = 0.0
+    for stage in range(4):
+        full_rates(xt, tau6, fins, eps_on, fa, current_ned, k, s)
+        weight = 1.0 if (stage == 0 or stage == 3) else 2.0
+        h = 0.5 * dt if stage < 2 else dt
+        for i in range(N_PLANT):
+            acc[i] += weight * k[i]
+            xt[i] = x[i] + h * k[i]
+    for i in range(N_PLANT):
+        x[i] += dt / 6.0 * acc[i]
+    n = np.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
+    for i in range(3, 7):
+        x[i] /= n
+
+
+@njit
+def full_step(x, tau6, fins, eps_on, dt, fa, current_ned):
+    """``rk4_full_inplace`` on a copy: the new state."""
+    xn = x.copy()
+    rk4_full_inplace(xn, tau6, fins, eps_on, dt, fa, current_ned, np.empty((5, N_PLANT)),
+                     np.empty(18))
+    return xn
+
+
+# ---------------------------------------------------------------- fins and propeller
+
+@njit
+def allocate(tau, u, act, tau6, fin_cmd):
+    """The law's (saturated) τ = [τ_u, τ_p, τ_q, τ_r] to actuator commands. Ideal: tau6 =
+    [τ_u, 0, 0, τ_p, τ_q, τ_r]. Fins: propeller thrust τ_u (within ±max_thrust, its roll
+    torque k T) and fin angles δ = τ / (b u²) for rudder (yaw), stern planes with the bow planes
+    ganged (pitch) and differential stern planes (roll), each within ±max_angle, the roll
+    deflection within what the stern planes leave (|δ_s| + |δ_d| <= max_angle)."""
+    for i in range(6):
+        tau6[i] = 0.0
+    if act.model == ACT_IDEAL:
+        tau6[0] = tau[0]
+        tau6[3] = tau[1]
+        tau6[4] = tau[2]
+        tau6[5] = tau[3]
+        for c in range(N_FINS):
+            fin_cmd[c] = 0.0
+        return
+    T = min(max(tau[0], -act.max_thrust), act.max_thrust)
+    tau6[0] = T
+    tau6[3] = act.k_prop * T
+    u2 = max(u * u, U_FLOOR * U_FLOOR)
+    lim = act.max_angle
+    dr = _clip(tau[3] / (act.b_yaw * u2), lim) if act.b_yaw != 0.0 else 0.0
+    ds = _clip(tau[2] / (act.b_pitch * u2), lim) if act.b_pitch != 0.0 else 0.0
+    dd = _clip(tau[1] / (act.b_roll * u2), lim - abs(ds)) if act.b_roll != 0.0 else 0.0
+    fin_cmd[0] = dr
+    fin_cmd[1] = ds
+    fin_cmd[2] = act.gang * ds
+    fin_cmd[3] = dd
+
+
+@njit
+def _clip(a, lim):
+    return lim if a > lim else (-lim if a < -lim else a)
+
+
+@njit
+def move_fins(fins, fin_cmd, dt, act):
+    """Fins move toward their commands at most max_rate dt per plant step."""
+    step = act.max_rate * dt
+    for c in range(N_FINS):
+        d = fin_cmd[c] - fins[c]
+        fins[c] += _clip(d, step)
+
+
+@njit
+def applied_for_log(x, tau6, fins, eps_on, fa, out):
+    """The actuators' generalized force at state x (the log's tau_applied_*)."""
+    nu = np.empty(6)
+    for i in range(6):
+        nu[i] = x[7 + i]
+    actuator_forces(x[7], nu, tau6, fins, eps_on, fa, out)
+
+
+__all__ = ["FullModel", "FullArrays", "ActuatorArrays", "PlantSpec", "full_model_from_table",
+           "preset_full_model", "read_plant_section", "loop_arrays", "full_derivative",
+           "full_step", "rk4_full_inplace", "allocate", "move_fins", "LOG_COLUMNS"]
