@@ -79,9 +79,13 @@ _FIN = re.compile(r"^([XYZKMN])_(u[uvwpqr])_d([rsbd])(2)?$")
 _ADDED = re.compile(r"^([XYZKMN])_([uvwpqr])dot$")
 
 
-def _num(where, val):
-    if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val):
-        raise ParameterError(where, f"must be a finite number, got {val!r}")
+def _num(where, val, positive=False, allow_inf=False):
+    if isinstance(val, bool) or not isinstance(val, (int, float)) or not (
+            np.isfinite(val) or (allow_inf and val == np.inf)):
+        raise ParameterError(where, f"must be a {'positive' if positive else 'finite'} number, "
+                                    f"got {val!r}")
+    if positive and not val > 0:
+        raise ParameterError(where, f"must be > 0, got {val!r}")
     return float(val)
 
 
@@ -300,8 +304,8 @@ def full_model_from_table(data, where="vehicle.full", name="custom"):
                 raise ParameterError(f, "squared deflections only as F_uu_dC2")
             else:
                 fins["uv" + suffix][c, i, j] += val
-    max_angle = np.deg2rad(_num(f"{fw}.max_angle_deg", ft.get("max_angle_deg", 20.0)))
-    max_rate = np.deg2rad(_num(f"{fw}.max_rate_degps", ft.get("max_rate_degps", 30.0)))
+    max_angle = np.deg2rad(_num(f"{fw}.max_angle_deg", ft.get("max_angle_deg", 20.0), True))
+    max_rate = np.deg2rad(_num(f"{fw}.max_rate_degps", ft.get("max_rate_degps", 30.0), True))
     gang = _num(f"{fw}.pitch_gang", ft.get("pitch_gang", 0.0))
 
     pt = _table(data, "propeller", where, required=False)
@@ -313,10 +317,11 @@ def full_model_from_table(data, where="vehicle.full", name="custom"):
     wake = (0.0, 0.0, 0.0, 0.0)
     if pt.get("model", "thrust") == "healey":
         # Healey & Lienard: thrust ½ρL² C_d0 (η_c n)|η_c n|, η = η_c n / u; C_t = c_t L² |η|η / 2
-        eta_c = _num(f"{pw}.eta_per_radps", pt.get("eta_per_radps"))
-        ct = _num(f"{pw}.thrust_coefficient", pt.get("thrust_coefficient")) * L * L / 2
-        r2cd0 = 0.5 * rho * L * L * _num(f"{pw}.drag_coefficient", pt.get("drag_coefficient"))
-        n_max = _num(f"{pw}.max_rpm", pt.get("max_rpm")) * 2 * np.pi / 60
+        eta_c = _num(f"{pw}.eta_per_radps", pt.get("eta_per_radps"), True)
+        ct = _num(f"{pw}.thrust_coefficient", pt.get("thrust_coefficient"), True) * L * L / 2
+        r2cd0 = 0.5 * rho * L * L * _num(f"{pw}.drag_coefficient", pt.get("drag_coefficient"),
+                                         True)
+        n_max = _num(f"{pw}.max_rpm", pt.get("max_rpm"), True) * 2 * np.pi / 60
         max_thrust = r2cd0 * (eta_c * n_max) ** 2
         wake = (1.0, eta_c, ct, r2cd0)
         wt = _table(data, "propeller_wake", where, required=False)
@@ -326,7 +331,8 @@ def full_model_from_table(data, where="vehicle.full", name="custom"):
         if np.any(scratch_q):
             raise ParameterError(f"{where}.propeller_wake", "only F_ab terms (times ε)")
     elif pt.get("model", "thrust") == "thrust":
-        max_thrust = _num(f"{pw}.max_thrust_N", pt.get("max_thrust_N", float("inf")))
+        max_thrust = _num(f"{pw}.max_thrust_N", pt.get("max_thrust_N", float("inf")),
+                          positive=True, allow_inf=True)
     else:
         raise ParameterError(f"{pw}.model", f"must be \"thrust\" or \"healey\", "
                                             f"got {pt.get('model')!r}")
