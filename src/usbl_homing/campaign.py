@@ -2,12 +2,20 @@
 campaign seed, run in parallel (local threads over the GIL-free compiled kernel, or chunks on
 a Dask cluster), summarised one row per run and aggregated.
 
-Run k of a campaign seeded S uses the seed ``run_seeds(S, N)[k]``; ``simulate(sc, seed)``
-(``usbl-homing run SCENARIO --seed <that seed>``) reproduces it bit for bit.
+Run k of a campaign seeded S uses the seed ``run_seed(S, k)`` (= ``run_seeds(S, N)[k]``);
+``simulate(sc, seed)`` (``usbl-homing run SCENARIO --seed <that seed>``) reproduces it bit for
+bit.
+
+Durable: with an output directory, the settings are written first, then each row is appended
+to campaign.csv (flushed) as its run finishes, so a kill loses at most the runs in flight;
+``resume`` runs only the missing runs. campaign.json and the figures are written at the end
+and on Ctrl-C or SIGTERM.
 """
 
+import csv
 import json
 import math
+import os
 import signal
 import threading
 import time
@@ -23,11 +31,16 @@ from .scenario import ScenarioError, load_scenario
 SAMPLE_PERIOD_S = 1.0  # positions kept for the overlay figure, one every this many seconds
 
 
+def run_seed(seed, k):
+    """Run k's seed: one 64-bit integer from the k-th child of SeedSequence(seed), made
+    alone (spawn(N)[k] is SeedSequence(seed, spawn_key=(k,)))."""
+    child = np.random.SeedSequence(seed, spawn_key=(k,))
+    return int(child.generate_state(1, np.uint64)[0])
+
+
 def run_seeds(seed, n):
-    """The N run seeds of a campaign: one 64-bit integer from each child of
-    SeedSequence(seed).spawn(N)."""
-    children = np.random.SeedSequence(seed).spawn(n)
-    return [int(c.generate_state(1, np.uint64)[0]) for c in children]
+    """The N run seeds of a campaign (see ``run_seed``)."""
+    return [run_seed(seed, k) for k in range(n)]
 
 
 def flatten(summary, drawn):
@@ -41,7 +54,7 @@ def flatten(summary, drawn):
             for i, x in enumerate(val):
                 row[f"{key}_{i}"] = float(x)
     for key, val in summary.items():
-        if key in ("scenario", "message"):
+        if key == "scenario":
             continue
         if isinstance(val, dict):
             for sub, x in val.items():
@@ -51,14 +64,20 @@ def flatten(summary, drawn):
     return row
 
 
-def run_one(sc, index, seed, keep_positions=False, log_period=None):
+def run_one(sc, index, seed, keep_positions=False, log_period=None, stop=None):
     """One run of a campaign: its row, and (optionally) its positions at 1 Hz and its
-    decimated log."""
+    decimated log. A run that cannot be set up or fails is a row with status "invalid" and
+    its message, never an exception."""
     period = log_period if log_period else SAMPLE_PERIOD_S
     log_every = max(1, int(round(period / sc.dt)))
     if not (keep_positions or log_period):
         log_every = 10 ** 12  # keep only the first and last rows
-    traj = simulate(sc, seed=seed, log_every=log_every)
+    try:
+        traj = simulate(sc, seed=seed, log_every=log_every, stop=stop)
+    except Exception as exc:  # noqa: BLE001 - the run's failure is data
+        text = str(exc) if isinstance(exc, (ScenarioError, ValueError)) else repr(exc)
+        return {"run": index, "seed": seed, "status": "invalid", "reached": False,
+                "message": text}, None, None
     row = {"run": index, **flatten(traj.summary(), traj.drawn)}
     positions = traj.columns("t", "x", "y", "z") if keep_positions else None
     log = traj if log_period else None
@@ -94,34 +113,46 @@ def success_interval(k, n, z=1.959963984540054):
 
 
 PERCENTILES = (5, 25, 50, 75, 95)
+STATUSES = ("arrived", "stopped-short", "timeout", "diverged", "interrupted", "invalid")
+
+
+def percentiles(values):
+    """p5 .. p95, mean and count of the finite values (None when there are none)."""
+    v = np.array([x for x in values if x is not None and np.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return None
+    return {f"p{q}": float(np.percentile(v, q)) for q in PERCENTILES} | {
+        "mean": float(v.mean()), "n": int(v.size)}
 
 
 def aggregate(rows, n_planned, meta):
-    """campaign.json: success rate with its 95 % interval, and percentiles of the metrics."""
-    n = len(rows)
-    k = sum(1 for r in rows if r["reached"])
+    """campaign.json: the success rate (arrivals judged on the true range) with its 95 %
+    Wilson interval over the runs that ended (interrupted runs are not counted), counts per
+    status, and percentiles of the metrics and of the miss distance."""
+    counts = {st: sum(1 for r in rows if r.get("status") == st) for st in STATUSES}
+    judged = [r for r in rows if r.get("status") != "interrupted"]
+    n = len(judged)
+    k = counts["arrived"]
     lo, hi = success_interval(k, n)
-
-    def pct(values):
-        v = np.array([x for x in values if x is not None and np.isfinite(x)], dtype=float)
-        if v.size == 0:
-            return None
-        return {f"p{q}": float(np.percentile(v, q)) for q in PERCENTILES} | {
-            "mean": float(v.mean()), "n": int(v.size)}
-
+    valid = [r for r in judged if r.get("status") != "invalid"]
     channels = ("tau_u", "tau_p", "tau_q", "tau_r")
     out = dict(meta)
     out.update({
         "runs_planned": n_planned,
         "runs_done": n,
-        "reached": k,
+        "status_counts": counts,
+        "arrived": k,
         "success_rate": k / n if n else None,
         "success_rate_ci95": [lo, hi],
-        "time_to_reach_s": pct(r["time_to_reach_s"] for r in rows if r["reached"]),
-        "final_true_range_m": pct(r["final_true_range_m"] for r in rows),
-        "final_range_m": pct(r["final_range_m"] for r in rows),
-        "path_length_m": pct(r["path_length_m"] for r in rows),
-        "control_effort": {c: pct(r[f"control_effort.{c}"] for r in rows) for c in channels},
+        "time_to_reach_s": percentiles(r["time_to_reach_s"] for r in valid
+                                       if r["status"] == "arrived"),
+        "miss_m": percentiles(r["miss_m"] for r in valid if r["status"] == "stopped-short"),
+        "final_true_range_m": percentiles(r["final_true_range_m"] for r in valid),
+        "final_range_m": percentiles(r["final_range_m"] for r in valid),
+        "path_length_m": percentiles(r["path_length_m"] for r in valid),
+        "control_effort": {c: percentiles(r[f"control_effort.{c}"] for r in valid)
+                           for c in channels},
+        "saturation_time_s": percentiles(r["saturation_time_s.any"] for r in valid),
     })
     return out
 
@@ -134,25 +165,27 @@ class CampaignResult:
     wall_time_s: float = 0.0
     aggregates: dict = None
     logs: dict = field(default_factory=dict)  # run index -> decimated log (opt-in)
+    scenario: object = None  # the loaded Scenario (for figures and reports)
 
 
 class _Progress:
-    """A tqdm bar: runs done, success so far, time left."""
+    """A tqdm bar: runs done, arrivals so far, time left."""
 
-    def __init__(self, total, enabled):
+    def __init__(self, total, enabled, initial=0):
         self.bar = None
         self.ok = 0
         self.n = 0
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, unit="run", dynamic_ncols=True, smoothing=0.05)
+            self.bar = tqdm(total=total, initial=initial, unit="run", dynamic_ncols=True,
+                            smoothing=0.05)
 
     def update(self, row):
         self.n += 1
-        self.ok += bool(row["reached"])
+        self.ok += row.get("status") == "arrived"
         if self.bar is not None:
-            self.bar.set_postfix_str(f"reached {self.ok}/{self.n}", refresh=False)
+            self.bar.set_postfix_str(f"arrived {self.ok}/{self.n}", refresh=False)
             self.bar.update(1)
 
     def close(self):
@@ -160,50 +193,105 @@ class _Progress:
             self.bar.close()
 
 
+def _whole(name, value, low):
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ScenarioError(f"{name}: must be a whole number >= {low}, got {value!r}")
+    return int(value)
+
+
+ROW_BYTES = 1500  # about one campaign.csv row (measured: 1.1-1.4 kB)
+SETTINGS = "campaign-settings.json"
+
+
+def check_campaign_args(runs, seed, workers, sample, log_period, chunk_size, scheduler):
+    """Every argument, before anything runs."""
+    _whole("--runs", runs, 1)
+    _whole("--seed", seed, 0)
+    if workers is not None:
+        _whole("--workers", workers, 1)
+    _whole("--sample", sample, 0)
+    if chunk_size is not None:
+        _whole("--chunk-size", chunk_size, 1)
+    if log_period is not None and (isinstance(log_period, bool) or not isinstance(
+            log_period, (int, float)) or not (0 < log_period < math.inf)):
+        raise ScenarioError(f"--log-period: must be a finite number of seconds > 0, got "
+                            f"{log_period!r}")
+    if scheduler is not None:
+        parse_scheduler(scheduler)
+
+
+def parse_scheduler(address):
+    """tcp://HOST:PORT with a port in 1-65535, or a clear error."""
+    import re
+
+    m = re.fullmatch(r"tcp://([A-Za-z0-9.\-]+|\[[0-9A-Fa-f:]+\]):(\d{1,5})", str(address))
+    if not m or not 1 <= int(m.group(2)) <= 65535:
+        raise ScenarioError(f"--scheduler: must be tcp://HOST:PORT (port 1-65535), got "
+                            f"{address!r}")
+    return address
+
+
+def estimated_bytes(sc, runs, log_period):
+    """What the campaign's files will take: rows, and the decimated logs if asked for."""
+    from .simulation import COLUMNS
+
+    size = runs * ROW_BYTES
+    if log_period:
+        rows = sc.t_max / max(log_period, sc.dt) + 2
+        size += runs * rows * len(COLUMNS) * 20  # %.17g text
+    return size
+
+
 def run_campaign(scenario, runs, seed=0, workers=None, scheduler=None, sample=20,
                  log_period=None, chunk_size=None, progress=True, on_row=None,
-                 client=None):
+                 client=None, out_dir=None, resume=False, timeout_s=30.0):
     """Run a campaign; returns a CampaignResult (rows sorted by run index).
 
     ``scenario``: preset name, file path or parsed dict. ``workers``: local threads (default:
     the CPU count). ``scheduler``: address of a Dask scheduler (``tcp://HOST:PORT``), or
     ``client``: a ``distributed.Client``. ``sample``: how many runs keep their positions for
     the overlay figure. ``log_period``: keep every run's log decimated to this period (s).
-    ``on_row(row)`` is called as each run finishes. Ctrl-C (KeyboardInterrupt) stops the
-    campaign and returns what has finished, with ``interrupted`` set.
+    ``on_row(row)`` is called as each run finishes. ``out_dir``: append each row to
+    DIR/campaign.csv as it finishes (and write the settings first); ``resume``: continue the
+    campaign in ``out_dir``, running only its missing runs. Ctrl-C or SIGTERM stops the
+    campaign (no new runs; those in flight finish; a second signal stops them too) and
+    returns what has finished, with ``interrupted`` set.
     """
-    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-        raise ScenarioError(f"--runs: must be a whole number >= 1, got {runs!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ScenarioError(f"--seed: must be a whole number >= 0, got {seed!r}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 1):
-        raise ScenarioError(f"--workers: must be a whole number >= 1, got {workers!r}")
+    check_campaign_args(runs, seed, workers, sample, log_period, chunk_size, scheduler)
     source = _source_dict(scenario)
     sc = load_scenario(source)  # validate before starting anything
-    seeds = run_seeds(seed, runs)
+    settings = {"scenario": source, "seed": seed, "runs": runs, "log_period_s": log_period}
+    table = None
+    done_rows = []
+    if out_dir is not None:
+        table, done_rows = _open_table(out_dir, settings, sc, resume, log_period)
+    done = {r["run"] for r in done_rows}
     keep = set(range(min(sample, runs)))
-    items = list(enumerate(seeds))
-    result = CampaignResult(rows=[])
-    bar = _Progress(runs, progress)
+    items = ((k, run_seed(seed, k)) for k in range(runs) if k not in done)  # lazily
+    result = CampaignResult(rows=list(done_rows), scenario=sc)
+    bar = _Progress(runs, progress, initial=len(done))
     logs = {}
     start = time.perf_counter()
 
     def take(row, pos, log):
+        if table is not None:
+            table.append(row)
+            if log is not None:
+                _write_log(Path(out_dir), row["run"], log)
         result.rows.append(row)
         if pos is not None:
             result.positions[row["run"]] = pos
-        if log is not None:
+        if log is not None and table is None:
             logs[row["run"]] = log
         bar.update(row)
         if on_row is not None:
             on_row(row)
 
     try:
-        with _StopOnSigint() as stop:
+        with _StopOnSignals() as stop:
             if scheduler is not None or client is not None:
-                _run_dask(source, items, keep, log_period, chunk_size, scheduler, client, take,
-                          stop)
+                _run_dask(source, list(items), keep, log_period, chunk_size, scheduler,
+                          client, take, stop, timeout_s)
             else:
                 _run_local(sc, items, keep, log_period, workers, take, stop)
             result.interrupted = stop.is_set()
@@ -211,28 +299,32 @@ def run_campaign(scenario, runs, seed=0, workers=None, scheduler=None, sample=20
         result.interrupted = True
     finally:
         bar.close()
+        if table is not None:
+            table.close()
     result.wall_time_s = time.perf_counter() - start
     result.rows.sort(key=lambda r: r["run"])
     result.logs = logs
     meta = {"scenario": sc.name, "seed": seed, "interrupted": result.interrupted,
-            "wall_time_s": result.wall_time_s,
+            "wall_time_s": result.wall_time_s, "resumed": bool(done_rows),
             "backend": "dask" if (scheduler or client) else "local"}
     result.aggregates = aggregate(result.rows, runs, meta)
     return result
 
 
-class _StopOnSigint:
-    """While a campaign runs in the main thread, Ctrl-C (SIGINT) only asks it to stop: the
-    loops check ``is_set()`` between runs, so no KeyboardInterrupt lands inside a lock of the
-    executor. A second Ctrl-C raises KeyboardInterrupt as usual."""
+class _StopOnSignals:
+    """While a campaign runs in the main thread, Ctrl-C (SIGINT) and SIGTERM only ask it to
+    stop: no new run starts and the loops check ``is_set()`` between runs, so no
+    KeyboardInterrupt lands inside a lock of the executor. A second signal sets ``abort``:
+    the runs in flight end at their next slice and are not kept."""
 
     def __init__(self):
         self._event = threading.Event()
-        self._old = None
+        self.abort = threading.Event()
+        self._old = {}
 
     def _handler(self, signum, frame):
         if self._event.is_set():
-            raise KeyboardInterrupt
+            self.abort.set()
         self._event.set()
 
     def is_set(self):
@@ -243,13 +335,14 @@ class _StopOnSigint:
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.getsignal(signal.SIGINT)
-            signal.signal(signal.SIGINT, self._handler)
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.getsignal(sig)
+                signal.signal(sig, self._handler)
         return self
 
     def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
         return False
 
 
@@ -282,16 +375,17 @@ def _run_local(sc, items, keep, log_period, workers, take, stop):
 
     workers = workers or os.cpu_count() or 1
     # Compile (or load the cache) once, before the threads start.
-    for index, seed in items[:1]:
-        take(*_local(sc, index, seed, keep, log_period))
-    rest = iter(items[1:])
+    first = None if stop.is_set() else next(items, None)
+    if first is not None:
+        _take_finished(take, _local(sc, first[0], first[1], keep, log_period, stop.abort))
     with ThreadPoolExecutor(max_workers=workers) as pool:
         pending = set()
 
         def submit_next():
-            nxt = None if stop.is_set() else next(rest, None)
+            nxt = None if stop.is_set() else next(items, None)
             if nxt is not None:
-                pending.add(pool.submit(_local, sc, nxt[0], nxt[1], keep, log_period))
+                pending.add(pool.submit(_local, sc, nxt[0], nxt[1], keep, log_period,
+                                        stop.abort))
 
         for _ in range(2 * workers):
             submit_next()
@@ -299,27 +393,39 @@ def _run_local(sc, items, keep, log_period, workers, take, stop):
             while pending:
                 done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 for fut in done:
-                    take(*fut.result())
+                    _take_finished(take, fut.result())
                     submit_next()
                 if stop.is_set():
                     break
         except KeyboardInterrupt:  # raised by on_row: stop as Ctrl-C does
             stop.set()
-        # Stopping: drop what has not started, keep the runs already inside the kernel.
+        # Stopping: drop what has not started; the runs already inside the kernel finish
+        # (or, after a second signal, end at their next slice and are not kept).
         for fut in pending:
             fut.cancel()
         for fut in pending:
             if not fut.cancelled():
-                take(*fut.result())
+                _take_finished(take, fut.result())
 
 
-def _local(sc, index, seed, keep, log_period):
+def _take_finished(take, result):
+    row = result[0]
+    if row.get("status") != "interrupted":  # an aborted run is not finished: not kept
+        take(*result)
+
+
+def _local(sc, index, seed, keep, log_period, abort=None):
     row, pos, traj = run_one(sc, index, seed, keep_positions=index in keep,
-                             log_period=log_period)
+                             log_period=log_period, stop=abort)
     return row, pos, (traj.data if traj is not None else None)
 
 
-def _run_dask(source, items, keep, log_period, chunk_size, scheduler, client, take, stop):
+class CampaignStopped(RuntimeError):
+    """The campaign could not go on (e.g. lost Dask workers); its finished rows are kept."""
+
+
+def _run_dask(source, items, keep, log_period, chunk_size, scheduler, client, take, stop,
+              timeout_s):
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -327,23 +433,30 @@ def _run_dask(source, items, keep, log_period, chunk_size, scheduler, client, ta
                             "'usbl-homing[cluster]'") from None
     own = client is None
     if own:
-        if not isinstance(scheduler, str) or not scheduler.startswith("tcp://") or \
-                ":" not in scheduler[6:]:
-            raise ScenarioError(f"--scheduler: must be tcp://HOST:PORT, got {scheduler!r}")
+        parse_scheduler(scheduler)
         try:
-            client = Client(scheduler, timeout="10s")
+            client = Client(scheduler, timeout=f"{timeout_s}s")
         except (OSError, TimeoutError) as exc:
-            raise ScenarioError(f"--scheduler: cannot reach {scheduler}: {exc}") from None
+            raise ScenarioError(f"--scheduler: cannot reach {scheduler} within "
+                                f"{timeout_s:g} s: {exc}") from None
     try:
         n_workers = max(1, sum(w.get("nthreads", 1) for w in
                                client.scheduler_info().get("workers", {}).values()))
         size = chunk_size or max(1, min(50, len(items) // (4 * n_workers) or 1))
         chunks = [items[i:i + size] for i in range(0, len(items), size)]
+        # a chunk lost with its worker is resubmitted (retries); past that the campaign stops
         futures = client.map(run_chunk, [source] * len(chunks), chunks,
-                             [keep] * len(chunks), [log_period] * len(chunks), pure=False)
+                             [keep] * len(chunks), [log_period] * len(chunks), pure=False,
+                             retries=2)
         try:
             for fut in as_completed(futures):
-                for row, pos, log in fut.result():
+                try:
+                    out = fut.result()
+                except Exception as exc:  # noqa: BLE001 - KilledWorker, lost scheduler, ...
+                    client.cancel(futures)
+                    raise CampaignStopped(f"a chunk of runs failed on the cluster ({exc!r}); "
+                                          "the finished rows are kept") from None
+                for row, pos, log in out:
                     take(row, pos, log)
                 if stop.is_set():
                     break
@@ -358,21 +471,133 @@ def _run_dask(source, items, keep, log_period, chunk_size, scheduler, client, ta
 
 # ---------------------------------------------------------------- files
 
+CAMPAIGN_FILES = ("campaign.csv", "campaign.json", SETTINGS, "report.html", "runs")
+
+
+def row_columns(sc):
+    """campaign.csv's columns, known before any run: run, the drawn values, every summary
+    metric (from a template run summary, so they cannot drift from ``Trajectory.summary``)."""
+    from .runner import template_summary
+    from .scenario import RANDOM_KEYS
+
+    drawn = {key: np.zeros(RANDOM_KEYS[key]) for key in sc.random}
+    return ["run", *flatten(template_summary(), drawn)]
+
+
+def _check_campaign_dir(out):
+    from .output import OutputError
+
+    if str(out).strip() == "":
+        raise OutputError("--out: must name a directory, got an empty path")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"--out: {out} exists and is not a directory")
+    if out.is_dir():
+        foreign = sorted(p.name for p in out.iterdir()
+                         if p.name not in CAMPAIGN_FILES and not p.name.endswith(".png"))
+        if foreign:
+            raise OutputError(f"--out: {out} holds files that are not a campaign's "
+                              f"({', '.join(foreign[:3])}): choose a new or empty directory")
+    return out
+
+
+class _Table:
+    """campaign.csv opened for appending: one flushed line per finished run."""
+
+    def __init__(self, path, columns, new):
+        self.fh = open(path, "a", newline="")
+        self.writer = csv.DictWriter(self.fh, fieldnames=columns, extrasaction="raise")
+        if new:
+            self.writer.writeheader()
+            self.fh.flush()
+
+    def append(self, row):
+        self.writer.writerow({k: _cell(v) for k, v in row.items()})
+        self.fh.flush()
+
+    def close(self):
+        self.fh.close()
+
+
+def _cell(v):
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v)
+    return v
+
+
+def _open_table(out_dir, settings, sc, resume, log_period):
+    """Validate DIR before any run and open its campaign.csv; with ``resume``, check that
+    the settings match and read the rows already there (a line cut by a kill is dropped)."""
+    import shutil
+
+    from .output import OutputError, read_csv_table, write_json
+
+    out = _check_campaign_dir(out_dir)
+    table = out / "campaign.csv"
+    columns = row_columns(sc)
+    if resume:
+        if not (out / SETTINGS).is_file() or not table.is_file():
+            raise OutputError(f"--resume: {out} holds no campaign to resume (no {SETTINGS} "
+                              "and campaign.csv)")
+        old = json.loads((out / SETTINGS).read_text())
+        for key, label in (("scenario", "scenario"), ("seed", "--seed"), ("runs", "--runs"),
+                           ("log_period_s", "--log-period")):
+            if old.get(key) != json.loads(json.dumps(settings[key])):
+                raise OutputError(f"--resume: {label} differs from the campaign in {out} "
+                                  f"(was {_short(old.get(key))}, now {_short(settings[key])})")
+        _drop_partial_line(table)
+        rows = {r["run"]: r for r in read_csv_table(table)}  # one per run
+        return _Table(table, columns, new=False), [rows[k] for k in sorted(rows)]
+    if table.exists():
+        raise OutputError(f"--out: {out} holds a campaign already: add --resume to continue "
+                          "it, or choose another directory")
+    out.mkdir(parents=True, exist_ok=True)
+    need = estimated_bytes(sc, settings["runs"], log_period)
+    free = shutil.disk_usage(out).free
+    if need > free:
+        raise OutputError(f"--runs: the campaign's files would take about {need / 1e9:.3g} GB "
+                          f"and {out} has {free / 1e9:.3g} GB free; run fewer runs"
+                          + (" or a longer --log-period" if log_period else ""))
+    write_json(out / SETTINGS, settings)
+    return _Table(table, columns, new=True), []
+
+
+def _short(value):
+    text = json.dumps(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _drop_partial_line(path):
+    """Cut the file after its last complete line (a kill during a write leaves a partial one)."""
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with open(path, "r+b") as fh:
+            fh.truncate(data.rfind(b"\n") + 1)
+
+
+def _write_log(out, k, data):
+    from .simulation import COLUMNS
+
+    (out / "runs").mkdir(exist_ok=True)
+    tmp = out / "runs" / f".run-{k}.csv.tmp"
+    np.savetxt(tmp, data, delimiter=",", fmt="%.17g", header=",".join(COLUMNS), comments="")
+    os.replace(tmp, out / "runs" / f"run-{k}.csv")
+
+
 def write_campaign(out_dir, result, plots=True):
-    """campaign.csv, campaign.json, figures (and runs/run-K.csv when logs were kept)."""
-    from .output import write_csv_table
+    """campaign.json and the figures (and campaign.csv and runs/run-K.csv, unless the
+    campaign already streamed them into this directory)."""
+    from .output import write_csv_table, write_json
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    write_csv_table(out / "campaign.csv", result.rows)
-    (out / "campaign.json").write_text(json.dumps(result.aggregates, indent=2) + "\n")
-    if getattr(result, "logs", None):
-        from .simulation import COLUMNS
-
-        (out / "runs").mkdir(exist_ok=True)
-        for k, data in sorted(result.logs.items()):
-            np.savetxt(out / "runs" / f"run-{k}.csv", data, delimiter=",", fmt="%.17g",
-                       header=",".join(COLUMNS), comments="")
+    if not (out / "campaign.csv").exists():
+        write_csv_table(out / "campaign.csv", result.rows)
+    write_json(out / "campaign.json", result.aggregates)
+    for k, data in sorted(getattr(result, "logs", {}).items()):
+        _write_log(out, k, data)
     if plots and result.rows:
         from . import plots as plotting
 

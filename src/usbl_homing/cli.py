@@ -34,7 +34,9 @@ def _parser():
     camp.add_argument("--out", required=True, help="output directory")
     camp.add_argument("--sample", type=_nonnegative, default=20,
                       help="runs whose trajectories are kept for the overlay figure (20)")
-    camp.add_argument("--log-period", type=float, default=None,
+    camp.add_argument("--resume", action="store_true",
+                      help="continue the campaign in --out, running only its missing runs")
+    camp.add_argument("--log-period", type=_seconds, default=None,
                       help="opt-in: keep every run's log, one row per this many seconds, in "
                            "DIR/runs/")
     camp.add_argument("--chunk-size", type=_positive, default=None,
@@ -58,6 +60,17 @@ def _whole_number(minimum):
     return parse
 
 
+def _seconds(text):
+    """An argparse type: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (0.0 < value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
+    return value
+
+
 _positive = _whole_number(1)
 _nonnegative = _seed = _whole_number(0)
 
@@ -68,35 +81,55 @@ def _cmd_scenarios():
 
 
 def _cmd_run(args):
-    from .output import write_run
+    from .output import check_out_dir, write_run
     from .runner import simulate
 
     sc = load_scenario(args.scenario)
-    traj = simulate(sc, seed=args.seed)
+    check_out_dir(args.out)  # before the run, not after it
+    traj = simulate(sc, seed=args.seed, interruptible=True)
     summary = write_run(args.out, traj, plots=not args.no_plots)
-    state = "reached" if summary["reached"] else "NOT reached"
-    print(f"{sc.name}: {state} ({summary['message']}) at t = {summary['t_final']:.2f} s, "
-          f"final range {summary['final_range_m']:.3f} m (stop radius "
-          f"{summary['stop_radius_m']:.3f} m, R_min {summary['r_min_m']:.3f} m), "
-          f"{summary['steps']} steps in {summary['wall_time_s']:.2f} s -> {args.out}")
-    return 0 if summary["reached"] else 1
+    print(run_line(sc.name, summary) + f" -> {args.out}")
+    return traj.exit_code
+
+
+def run_line(name, s):
+    """One line: the verdict and the true final range first, then what the vehicle
+    believed, then the bookkeeping."""
+    def m(x):
+        return "n/a" if x is None else f"{x:.3f} m"
+
+    text = (f"{name}: {s['status']}, true final range {m(s['final_true_range_m'])} (stop radius "
+            f"{m(s['stop_radius_m'])}")
+    if s["status"] == "stopped-short":
+        text += f", missed by {m(s['miss_m'])}"
+    text += f"); believed range {m(s['final_range_m'])} at t = {s['t_final']:.2f} s"
+    if s["status"] == "diverged":
+        text += f" (non-finite state found at t = {s['diverged_at_s']:.2f} s)"
+    return text + (f"; R_min {m(s['r_min_m'])}, {s['steps']} steps in "
+                   f"{s['wall_time_s']:.2f} s")
 
 
 def _cmd_campaign(args):
-    from .campaign import run_campaign, write_campaign
+    from .campaign import CampaignStopped, run_campaign, write_campaign
 
-    if args.log_period is not None and not args.log_period > 0:
-        raise ScenarioError(f"--log-period: must be > 0 seconds, got {args.log_period}")
-    res = run_campaign(args.scenario, args.runs, seed=args.seed, workers=args.workers,
-                       scheduler=args.scheduler, sample=args.sample, log_period=args.log_period,
-                       chunk_size=args.chunk_size, progress=not args.no_progress)
+    try:
+        res = run_campaign(args.scenario, args.runs, seed=args.seed, workers=args.workers,
+                           scheduler=args.scheduler, sample=args.sample,
+                           log_period=args.log_period, chunk_size=args.chunk_size,
+                           progress=not args.no_progress, out_dir=args.out,
+                           resume=args.resume)
+    except CampaignStopped as exc:
+        print(f"usbl-homing: campaign stopped: {exc} -> {args.out}", file=sys.stderr)
+        return 1
     write_campaign(args.out, res, plots=not args.no_plots)
     agg = res.aggregates
     lo, hi = agg["success_rate_ci95"]
     state = "interrupted, kept" if res.interrupted else "done"
-    print(f"{agg['scenario']}: {state} {agg['runs_done']}/{agg['runs_planned']} runs, "
-          f"reached {agg['reached']} (success {agg['success_rate']:.3f}, 95 % CI "
-          f"{lo:.3f}-{hi:.3f}) in {res.wall_time_s:.1f} s -> {args.out}")
+    counts = ", ".join(f"{k} {v}" for k, v in agg["status_counts"].items() if v)
+    rate = "n/a" if agg["success_rate"] is None else f"{agg['success_rate']:.3f}"
+    print(f"{agg['scenario']}: {state} {agg['runs_done']}/{agg['runs_planned']} runs: {counts}; "
+          f"arrival rate {rate} (95 % CI {lo:.3f}-{hi:.3f}) in {res.wall_time_s:.1f} s "
+          f"-> {args.out}")
     return 130 if res.interrupted else 0
 
 

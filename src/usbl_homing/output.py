@@ -2,6 +2,8 @@
 
 import csv
 import json
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -23,21 +25,78 @@ def read_csv(path):
     return {name: data[:, k] for k, name in enumerate(header)}
 
 
-def write_run(out_dir, traj, summary_extra=None, plots=True):
-    """Write run.csv, summary.json and (unless ``plots`` is False) the figures; return the
-    summary dict."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    write_csv(out / "run.csv", traj)
-    summary = traj.summary()
-    summary.update(summary_extra or {})
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    if plots:
-        from . import plots as plotting  # matplotlib only when figures are wanted
+RUN_FILES = ("run.csv", "summary.json", "trajectory.png", "states.png", "observer.png")
 
-        for name, fig in plotting.run_figures(traj).items():
-            fig.savefig(out / f"{name}.png", dpi=110)
-            plotting.close(fig)
+
+def check_out_dir(out_dir, known=RUN_FILES, option="--out"):
+    """Refuse an output directory that cannot take a run's files: an empty path, a file, or
+    a directory holding anything but the files of an earlier run (``known``), which writing
+    would replace. Returns the Path."""
+    if out_dir is None or str(out_dir).strip() == "":
+        raise OutputError(f"{option}: must name a directory, got an empty path")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{option}: {out} exists and is not a directory")
+    if out.is_dir():
+        foreign = sorted(p.name for p in out.iterdir()
+                         if p.name not in known and not p.name.endswith(".png"))
+        if foreign:
+            raise OutputError(f"{option}: {out} holds files that are not a run's outputs "
+                              f"({', '.join(foreign[:3])}); writing there would replace them: "
+                              "choose a new or empty directory")
+    return out
+
+
+class OutputError(OSError):
+    """An output location that cannot be used: the message names the option."""
+
+
+def write_json(path, data):
+    """Strict JSON (non-finite numbers as null, never NaN)."""
+    from .runner import finite_or_none
+
+    Path(path).write_text(json.dumps(finite_or_none(data), indent=2, allow_nan=False) + "\n")
+
+
+def replace_dir(tmp, out):
+    """Put the finished directory ``tmp`` at ``out``: the previous ``out`` (if any) is
+    moved aside, then removed, so a crash leaves the old complete run or nothing there,
+    never a mixture."""
+    import shutil
+
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        os.replace(out, old / out.name)
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def write_run(out_dir, traj, summary_extra=None, plots=True):
+    """Write run.csv, summary.json and (unless ``plots`` is False) the figures into a
+    temporary directory beside ``out_dir``, then rename it into place (a rerun replaces all
+    of the previous files, stale figures included); return the summary dict."""
+    import shutil
+
+    out = check_out_dir(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        write_csv(tmp / "run.csv", traj)
+        summary = traj.summary()
+        summary.update(summary_extra or {})
+        write_json(tmp / "summary.json", summary)
+        if plots:
+            from . import plots as plotting  # matplotlib only when figures are wanted
+
+            for name, fig in plotting.run_figures(traj).items():
+                fig.savefig(tmp / f"{name}.png", dpi=110)
+                plotting.close(fig)
+        replace_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     return summary
 
 
@@ -67,7 +126,11 @@ def read_csv_table(path):
         try:
             return int(text)
         except ValueError:
+            pass
+        try:
             return float(text)
+        except ValueError:
+            return text
 
     with open(path, newline="") as fh:
         return [{k: value(v) for k, v in row.items()} for row in csv.DictReader(fh)]

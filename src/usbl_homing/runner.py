@@ -1,6 +1,8 @@
 """Run a scenario: build the compiled loop's inputs, run it, wrap the log in a Trajectory."""
 
 import dataclasses
+import signal
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -9,8 +11,9 @@ import numpy as np
 
 from .homing import GainArrays, guard_current, initial_free_direction, reference_velocity
 from .rotations import matTvec, quat_normalize, rotmat_from_euler_zyx, rotmat_to_quat
-from .simulation import (COLUMNS, CURRENT_MODES, MODES, N_STATE, REACHED,
-                         STATUS_TEXT, LoopConfig, run_closed_loop)
+from .simulation import (BELIEVED_INSIDE, C_STATUS, C_STEP, COLUMNS, CURRENT_MODES, MODES,
+                         N_STATE, NOT_FINITE, RUNNING, TIME_OUT, LoopConfig, advance,
+                         new_run_state, write_row)
 from .scenario import CurrentWarning, ScenarioError
 from .sensors import (M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED, M_PATH,
                       M_PEAK, M_DROPPED, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
@@ -131,13 +134,27 @@ def initial_state(sc, cfg=None):
     return X
 
 
+# A run's verdict, judged on the truth (the stop rule itself is the vehicle's belief).
+STATUSES = ("arrived", "stopped-short", "timeout", "diverged", "interrupted")
+EXIT_CODES = {"arrived": 0, "stopped-short": 1, "timeout": 1, "diverged": 3, "interrupted": 130}
+STATUS_TEXT = {
+    "arrived": "believed inside the stop radius and truly inside",
+    "stopped-short": "believed inside the stop radius but truly outside",
+    "timeout": "t_max elapsed",
+    "diverged": "the state became non-finite",
+    "interrupted": "interrupted before the end",
+}
+
+
 @dataclass
 class Trajectory:
-    """A run's log (one array per column of ``COLUMNS``) and how it ended."""
+    """A run's log (one array per column of ``COLUMNS``) and how it ended: ``end`` is what
+    the kernel saw (simulation.BELIEVED_INSIDE, TIME_OUT, NOT_FINITE, or RUNNING when the
+    run was interrupted); ``status_name`` is the verdict on the true position."""
 
     scenario: str
     data: np.ndarray  # rows x len(COLUMNS)
-    status: int
+    end: int
     steps: int
     wall_time_s: float
     stop_radius_m: float
@@ -151,12 +168,32 @@ class Trajectory:
     drawn: dict = field(default_factory=dict, repr=False)  # what [random] drew for this run
 
     @property
+    def true_range(self):
+        """|target - p| at the end (m): the truth, which the vehicle does not see."""
+        return float(np.linalg.norm(self.target_ned - self.final_state[0:3]))
+
+    @property
+    def status_name(self):
+        if self.end == RUNNING:
+            return "interrupted"
+        if self.end == NOT_FINITE:
+            return "diverged"
+        if self.end == TIME_OUT:
+            return "timeout"
+        return "arrived" if self.true_range <= self.stop_radius_m else "stopped-short"
+
+    @property
     def reached(self):
-        return self.status == REACHED
+        """True exactly when the vehicle truly ended inside the stop radius."""
+        return self.status_name == "arrived"
+
+    @property
+    def exit_code(self):
+        return EXIT_CODES[self.status_name]
 
     @property
     def message(self):
-        return STATUS_TEXT[self.status]
+        return STATUS_TEXT[self.status_name]
 
     def __getitem__(self, name):
         return self.data[:, COLUMNS.index(name)]
@@ -165,18 +202,26 @@ class Trajectory:
         return np.column_stack([self[n] for n in names])
 
     def summary(self):
-        """Everything a run is judged by (SI units). Fix counts are of USBL fixes: pings sent,
-        dropped, received, used by the law, rejected by the gate."""
+        """Everything a run is judged by (SI units). ``status`` is judged on the true final
+        range; ``final_range_m`` is what the vehicle believed (its last fix or prediction).
+        Fix counts are of USBL fixes: pings sent, dropped, received, used by the law,
+        rejected by the gate. Non-finite numbers are None (strict JSON)."""
         m = self.metrics
-        true_range = float(np.linalg.norm(self.target_ned - self.final_state[0:3]))
+        status = self.status_name
+        true_range = self.true_range
         channels = ("tau_u", "tau_p", "tau_q", "tau_r")
-        return {
+        believed_inside = self.end == BELIEVED_INSIDE
+        return finite_or_none({
             "scenario": self.scenario,
             "seed": int(self.seed),
-            "reached": bool(self.reached),
+            "status": status,
+            "reached": status == "arrived",
             "message": self.message,
             "t_final": float(self["t"][-1]),
-            "time_to_reach_s": float(m[M_T_REACH]) if self.reached else None,
+            "time_to_reach_s": float(m[M_T_REACH]) if status == "arrived" else None,
+            "believed_arrival_s": float(m[M_T_REACH]) if believed_inside else None,
+            "miss_m": true_range - self.stop_radius_m if status == "stopped-short" else None,
+            "diverged_at_s": float(self["t"][-1]) if status == "diverged" else None,
             "final_range_m": float(self["rho"][-1]),
             "final_true_range_m": true_range,
             "stop_radius_m": float(self.stop_radius_m),
@@ -193,7 +238,30 @@ class Trajectory:
                            "good_rejected": int(m[M_GOOD_REJECTED])},
             "steps": int(self.steps),
             "wall_time_s": float(self.wall_time_s),
-        }
+        })
+
+
+def template_summary():
+    """The summary of an empty run: its keys, in order (campaign.csv's header)."""
+    from .sensors import N_METRICS
+
+    t = Trajectory(scenario="", data=np.zeros((1, len(COLUMNS))), end=TIME_OUT, steps=0,
+                   wall_time_s=0.0, stop_radius_m=1.0, r_min_m=1.0,
+                   final_state=np.zeros(N_STATE), target_ned=np.ones(3),
+                   metrics=np.zeros(N_METRICS))
+    return t.summary()
+
+
+def finite_or_none(value):
+    """A copy of nested dicts/lists with every non-finite float replaced by None, so that
+    ``json.dumps(..., allow_nan=False)`` writes strict JSON."""
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_or_none(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
 
 
 def draw_random(sc, rng):
@@ -226,11 +294,48 @@ def draw_random(sc, rng):
     return dataclasses.replace(sc, **ch), drawn
 
 
-def simulate(sc, seed=0, log_every=None):
-    """Run a validated Scenario to the stop radius or t_max. Everything random in the run
-    (the [random] draws, a Gauss-Markov current, the drawn parameters, every noise sample)
-    comes from one generator seeded by ``seed``, in that order. ``log_every`` overrides the
-    scenario's logging decimation (plant steps per row)."""
+class _SigintFlag:
+    """With ``active`` (and in the main thread), Ctrl-C only sets a flag that the slice loop
+    checks, so a run stops between two slices with nothing lost; otherwise a no-op."""
+
+    def __init__(self, active):
+        self.active = active and threading.current_thread() is threading.main_thread()
+        self._event = threading.Event()
+        self._old = None
+
+    def is_set(self):
+        return self._event.is_set()
+
+    def _handler(self, signum, frame):
+        self._event.set()
+
+    def __enter__(self):
+        if self.active:
+            self._old = signal.getsignal(signal.SIGINT)
+            signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
+SLICE_WALL_S = 0.2  # target wall time of one slice of the compiled loop (Ctrl-C latency)
+FIRST_SLICE_STEPS = 4096
+
+
+def simulate(sc, seed=0, log_every=None, interruptible=False, stop=None):
+    """Run a validated Scenario until the vehicle believes it is inside the stop radius, or
+    to t_max; the returned Trajectory's ``status_name`` is judged on the truth.
+
+    Everything random in the run (the [random] draws, a Gauss-Markov current, the drawn
+    parameters, every noise sample) comes from one generator seeded by ``seed``, in that
+    order. ``log_every`` overrides the scenario's logging decimation (plant steps per row).
+    The compiled loop runs in slices of about SLICE_WALL_S of wall time; with
+    ``interruptible`` (main thread only), Ctrl-C ends the run at the end of the slice and
+    returns what was done, with status "interrupted"; otherwise Ctrl-C acts as usual.
+    ``stop``: a threading.Event that, once set, does the same from another thread."""
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     sc, drawn = draw_random(sc, rng)
     if log_every is not None:
@@ -242,18 +347,35 @@ def simulate(sc, seed=0, log_every=None):
         text = sc.current.speed_warning(sc.gains.desired_speed, cfg.current_table)
         if text:
             warnings.warn(text, CurrentWarning, stacklevel=2)
-    X0 = initial_state(sc, cfg)
-    rows = cfg.n_steps // cfg.log_every + 2
-    log = np.zeros((rows, len(COLUMNS)))
+    st = new_run_state(initial_state(sc, cfg), np.array([1.0, 0.0, 0.0, 0.0]))
+    chunks = []
+    slice_steps = FIRST_SLICE_STEPS
     start = time.perf_counter()
-    n, status, steps, X, metrics = run_closed_loop(X0, np.array([1.0, 0.0, 0.0, 0.0]), cfg,
-                                                   log, rng)
+    with _SigintFlag(interruptible) as flag:
+        while st.counters[C_STATUS] == RUNNING and not flag.is_set() and not (
+                stop is not None and stop.is_set()):
+            begin = time.perf_counter()
+            step_end = int(st.counters[C_STEP]) + slice_steps
+            log = np.empty((slice_steps // cfg.log_every + 2, len(COLUMNS)))
+            n = advance(st, cfg, log, rng, step_end)
+            chunks.append(log[:n])
+            took = time.perf_counter() - begin
+            # aim the next slice at SLICE_WALL_S, growing at most 8x at a time
+            slice_steps = int(min(8 * slice_steps, max(FIRST_SLICE_STEPS,
+                                  slice_steps * SLICE_WALL_S / max(took, 1e-6))))
+    if st.counters[C_STATUS] == RUNNING and chunks:  # interrupted: log the last instant too
+        log = np.empty((1, len(COLUMNS)))
+        write_row(log, 0, int(st.counters[C_STEP]) * cfg.dt, st, cfg.target,
+                  cfg.current_table, cfg.current_mode)
+        chunks.append(log)
     wall = time.perf_counter() - start
-    return Trajectory(scenario=sc.name, data=log[:n].copy(), status=int(status),
-                      steps=int(steps), wall_time_s=wall, stop_radius_m=sc.stop_radius,
-                      r_min_m=sc.r_min, final_state=X, target_ned=np.array(sc.target_ned),
-                      current_mode=sc.current_mode, metrics=metrics, seed=seed,
-                      plant_vehicle=veh, drawn=drawn)
+    data = np.concatenate(chunks) if chunks else np.empty((0, len(COLUMNS)))
+    return Trajectory(scenario=sc.name, data=data, end=int(st.counters[C_STATUS]),
+                      steps=int(st.counters[C_STEP]), wall_time_s=wall,
+                      stop_radius_m=sc.stop_radius, r_min_m=sc.r_min, final_state=st.X,
+                      target_ned=np.array(sc.target_ned), current_mode=sc.current_mode,
+                      metrics=st.metrics, seed=seed, plant_vehicle=veh, drawn=drawn)
 
 
-__all__ = ["simulate", "Trajectory", "loop_config", "initial_state", "draw_random"]
+__all__ = ["simulate", "Trajectory", "loop_config", "initial_state", "draw_random",
+           "STATUSES", "EXIT_CODES"]

@@ -8,8 +8,10 @@ Two modes:
   instant, its command is held (zero-order hold) over the plant steps of the period, d2 is
   turned by exp(S(ω_g) T) and the observer advanced over T with its inputs held.
 
-The whole run happens inside one compiled kernel, ``run_closed_loop``; it writes the log into a
-preallocated array (``COLUMNS``) and returns a status. Python wrappers live in ``runner.py``.
+A run happens inside one compiled kernel per mode (``advance_continuous`` /
+``advance_sampled``), called in slices of simulated time: everything the loop carries lives in
+a ``RunState`` of arrays, so a slice ends and the next resumes bit for bit (Ctrl-C between
+slices, logs grown slice by slice). Python wrappers live in ``runner.py``.
 """
 
 from collections import namedtuple
@@ -18,7 +20,7 @@ import numpy as np
 
 from ._jit import njit
 from . import vec3 as V
-from .homing import homing_law, law_arrays, law_core
+from .homing import _guard_current, homing_law, law_arrays, law_core
 from .observer import observer_derivative, observer_step
 from .rotations import (cross, euler_zyx_from_rotmat, matTvec, norm3, quat_normalize,
                         quat_to_rotmat, rotate_tuple)
@@ -39,11 +41,18 @@ CURRENT_KNOWN = 1  # the true current (Section V-A)
 CURRENT_OBSERVER = 2  # the observer's estimate (Sections V-B, V-C)
 CURRENT_MODES = {"none": CURRENT_NONE, "known": CURRENT_KNOWN, "observer": CURRENT_OBSERVER}
 
-REACHED = 1
-TIME_OUT = 0
-NOT_FINITE = 2
-STATUS_TEXT = {REACHED: "reached the stop radius", TIME_OUT: "t_max elapsed",
-               NOT_FINITE: "the state became non-finite"}
+# How the kernel ended a run (what the vehicle can know); the verdict on the truth is
+# made from these and the true final range in ``runner.Trajectory``.
+RUNNING = -1  # a slice ended before the run did
+TIME_OUT = 0  # t_max elapsed
+BELIEVED_INSIDE = 1  # the measured or predicted range fell inside the stop radius
+NOT_FINITE = 2  # the state became non-finite
+
+# Per-run scalars kept between slices of a run (``RunState.aux``).
+A_V2, A_RHO, A_PATH, A_E, A_FRESH, A_GUARDED, A_VC_USED = 0, 1, 2, 3, 6, 7, 8
+N_AUX = 11
+# Counters (``RunState.counters``, int64): plant steps taken, status.
+C_STEP, C_STATUS = 0, 1
 
 # Closed-loop state: plant (13), d2 (3), observer ê (3), v̂_c (3).
 N_STATE = N_PLANT + 9
@@ -57,9 +66,21 @@ COLUMNS = (
     "z1", "z2", "z3_x", "z3_y", "z3_z", "z4_x", "z4_y", "z4_z", "V2",
     "vc_n", "vc_e", "vc_d", "vc_hat_n", "vc_hat_e", "vc_hat_d",
     "etil_n", "etil_e", "etil_d",
+    "e_x", "e_y", "e_z", "fix_fresh", "guarded", "true_range",
 )
 N_COLUMNS = len(COLUMNS)
 COL = {name: k for k, name in enumerate(COLUMNS)}
+
+RunState = namedtuple("RunState", [
+    "X",  # closed-loop state (N_STATE)
+    "q_ref",  # the error quaternion's sign reference (4)
+    "metrics",  # N_METRICS
+    "link",  # the acoustic link (N_LINK)
+    "tau",  # the command being held (4)
+    "z",  # error variables at the last evaluation (8)
+    "aux",  # N_AUX scalars: V2, rho, path, e used (3), fresh, guarded, current used (3)
+    "counters",  # int64: step, status
+])
 
 LoopConfig = namedtuple("LoopConfig", [
     "target", "current_table", "current_mode", "k_obs", "gains", "veh_plant", "veh_law", "usbl",
@@ -112,12 +133,26 @@ def law_current(t, X, R, omega, current_mode, current_table):
 
 
 @njit
+def keep_belief(aux, e, fresh, guarded, v_c, vc_dot, cfg):
+    """What the law believed at this evaluation, for the log: the target position e (body),
+    whether it came from a fresh fix, and the current it used (after the estimate guard)."""
+    for i in range(3):
+        aux[A_E + i] = e[i]
+    aux[A_FRESH] = 1.0 if fresh else 0.0
+    aux[A_GUARDED] = 1.0 if guarded else 0.0
+    used = _guard_current(V.tup(v_c), V.tup(vc_dot), cfg.gains.Vd, cfg.gains.current_limit)[0]
+    for i in range(3):
+        aux[A_VC_USED + i] = used[i]
+
+
+@njit
 def evaluate(t, X, q_ref, cfg):
     """Sensors, observer and law at X, and Ẋ of the continuous closed loop there: plant,
-    ḋ2 = S(ω_g) d2 and the observer (25). Returns (Ẋ, tau, q, z, V2, rho)."""
+    ḋ2 = S(ω_g) d2 and the observer (25). Returns (Ẋ, tau, q, z, V2, rho, e, guarded,
+    v_c, v̇_c) (the last four: the belief, for the log)."""
     R, e, d, rho, v_r, omega = sense(X, cfg.target, cfg.usbl)
     v_c, vc_dot = law_current(t, X, R, omega, cfg.current_mode, cfg.current_table)
-    tau, omega_g, q, z, V2, _, _, _ = homing_law(
+    tau, omega_g, q, z, V2, _, _, guarded = homing_law(
         d, rho, v_r, v_c, vc_dot, omega, R, X[13:16], q_ref, cfg.gains, cfg.veh_law,
         np.zeros(3), False)
     dX = np.zeros(N_STATE)
@@ -127,7 +162,7 @@ def evaluate(t, X, q_ref, cfg):
     dX[13:16] = cross(omega_g, X[13:16])
     if cfg.current_mode == CURRENT_OBSERVER:
         dX[16:22] = observer_derivative(X[16:22], e, v_r, omega, cfg.k_obs)
-    return dX, tau, q, z, V2, rho
+    return dX, tau, q, z, V2, rho, e, guarded, v_c, vc_dot
 
 
 @njit
@@ -185,8 +220,10 @@ def rk4_plant(x, tau, dt, veh, current_ned):
 
 
 @njit
-def write_row(log, row, t, X, tau, rho, z, V2, target, current_table, current_mode):
-    """One row of COLUMNS (scalar copies: cheap to compile, no temporaries)."""
+def write_row(log, row, t, st, target, current_table, current_mode):
+    """One row of COLUMNS from the run state ``st`` (scalar copies: cheap to compile, no
+    temporaries)."""
+    X, tau, z, aux = st.X, st.tau, st.z, st.aux
     R = quat_to_rotmat(X[3:7])
     vc = np.empty(3)
     current_into(t, current_table, vc)
@@ -204,22 +241,27 @@ def write_row(log, row, t, X, tau, rho, z, V2, target, current_table, current_mo
         out[34 + i] = vc[i]
     for i in range(4):
         out[20 + i] = tau[i]
-    out[24] = rho
+    out[24] = aux[A_RHO]
     for i in range(8):
         out[25 + i] = z[i]
-    out[33] = V2
+    out[33] = aux[A_V2]
     for i in range(37, 43):
         out[i] = 0.0
-    if current_mode == CURRENT_OBSERVER:
-        vch = V.mv(R, (X[19], X[20], X[21]))
-        e_true = V.mtv(R, (target[0] - X[0], target[1] - X[1], target[2] - X[2]))
-        etil = V.mv(R, (e_true[0] - X[16], e_true[1] - X[17], e_true[2] - X[18]))
+    if current_mode != CURRENT_NONE:  # the current the law used, after the guard, in NED
+        vch = V.mv(R, (aux[A_VC_USED], aux[A_VC_USED + 1], aux[A_VC_USED + 2]))
         for i in range(3):
             out[37 + i] = vch[i]
-            out[40 + i] = etil[i]
-    elif current_mode == CURRENT_KNOWN:
+    dx, dy, dz = target[0] - X[0], target[1] - X[1], target[2] - X[2]
+    if current_mode == CURRENT_OBSERVER:
+        e_true = V.mtv(R, (dx, dy, dz))
+        etil = V.mv(R, (e_true[0] - X[16], e_true[1] - X[17], e_true[2] - X[18]))
         for i in range(3):
-            out[37 + i] = vc[i]
+            out[40 + i] = etil[i]
+    for i in range(3):
+        out[43 + i] = aux[A_E + i]
+    out[46] = aux[A_FRESH]
+    out[47] = aux[A_GUARDED]
+    out[48] = np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 @njit
@@ -231,10 +273,11 @@ def all_finite(X):
 
 
 @njit
-def control_instant(t, X, q_ref, tau_prev, link, metrics, cfg, rng):
+def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng):
     """Sampled mode, one control instant: sensors, the USBL fix (or the prediction between
     fixes), the current the law uses, the law, saturation; then d2 and the observer (or the
-    dead-reckoning predictor) are advanced over the control period. Mutates X, link, metrics.
+    dead-reckoning predictor) are advanced over the control period. Mutates X, link, metrics
+    and the belief kept in ``aux`` (e used, fresh fix, guarded, current used).
     Returns (tau, q, z, V2, rho)."""
     s = cfg.sensors
     T = cfg.control_steps * cfg.dt
@@ -280,11 +323,12 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, cfg, rng):
     if cfg.current_mode == CURRENT_OBSERVER:
         vc_dot = -cross(omega, v_c)  # certainty equivalence, as in law_current
 
-    tau_t, omega_g, q_t, z_t, V2, _, _, _ = law_core(
+    tau_t, omega_g, q_t, z_t, V2, _, _, guarded = law_core(
         d, rho, V.tup(v_r), V.tup(v_c), V.tup(vc_dot), V.tup(omega), R_m,
         (X[13], X[14], X[15]), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), cfg.gains,
         cfg.veh_law, V.tup(accel), s.use_accel)
     tau, q, z = law_arrays(tau_t, q_t, z_t)
+    keep_belief(aux, e_use, fresh, guarded, v_c, vc_dot, cfg)
     flags = saturate_inplace(tau, s)
     d2 = rotate_tuple(V.scale(T, omega_g), (X[13], X[14], X[15]))  # d2 <- exp(S(ω_g) T) d2
     X[13], X[14], X[15] = d2[0], d2[1], d2[2]
@@ -354,12 +398,13 @@ def current_into(t, table, out):
 
 @njit
 def termination(step, t, X, rho, V2, stop_radius, n_steps, metrics):
-    """After the law has run at ``step``: (done, status)."""
+    """After the law has run at ``step``: (done, status). The stop rule is the vehicle's:
+    its measured or predicted range ``rho``; the verdict on the truth comes later."""
     if not all_finite(X) or not np.isfinite(V2):
         return True, NOT_FINITE
     if rho < stop_radius:
         metrics[M_T_REACH] = t
-        return True, REACHED
+        return True, BELIEVED_INSIDE
     return step >= n_steps, TIME_OUT
 
 
@@ -376,48 +421,63 @@ def account(X, p_old, tau, dt, metrics):
             metrics[M_PEAK + i] = abs(tau[i])
 
 
-@njit
-def fresh_run(X0, q_ref0):
-    """Copies of the initial state and sign reference, and zeroed metrics."""
+def new_run_state(X0, q_ref0):
+    """A RunState at t0: copies of the initial state and sign reference, zeroed metrics."""
     metrics = np.zeros(N_METRICS)
     metrics[M_T_REACH] = -1.0  # not reached
-    return X0.copy(), q_ref0.copy(), metrics
+    aux = np.zeros(N_AUX)
+    aux[A_RHO] = np.inf
+    counters = np.zeros(2, dtype=np.int64)
+    counters[C_STATUS] = RUNNING
+    return RunState(X=np.array(X0, dtype=float), q_ref=np.array(q_ref0, dtype=float),
+                    metrics=metrics, link=np.zeros(N_LINK), tau=np.zeros(4), z=np.zeros(8),
+                    aux=aux, counters=counters)
 
 
 @njit
-def run_continuous(X0, q_ref0, cfg, log):
-    """The paper's idealisation: law and observer inside every RK4 stage. Returns
-    (rows written, status, steps taken, final state, metrics)."""
-    X, q_ref, metrics = fresh_run(X0, q_ref0)
+def advance_continuous(st, cfg, log, step_end):
+    """The paper's idealisation, law and observer inside every RK4 stage, from the state's
+    step up to ``step_end`` (or the run's end). Writes log rows from row 0 of ``log``;
+    returns the rows written. The run has ended when ``st.counters[C_STATUS] != RUNNING``."""
+    X, q_ref, metrics = st.X, st.q_ref, st.metrics
     row = 0
-    step = 0
+    step = st.counters[C_STEP]
     p_old = np.empty(3)
     stop_radius, n_steps, log_every = cfg.stop_radius, cfg.n_steps, cfg.log_every
     while True:
         t = step * cfg.dt
-        k1, tau, q, z, V2, rho = evaluate(t, X, q_ref, cfg)  # the log's values and RK4's k1
-        q_ref = q
+        k1, tau, q, z, V2, rho, e, guarded, v_c, vc_dot = evaluate(t, X, q_ref, cfg)
+        q_ref[:] = q
+        st.tau[:] = tau
+        st.z[:] = z
+        st.aux[A_V2] = V2
+        st.aux[A_RHO] = rho
+        keep_belief(st.aux, e, True, guarded, v_c, vc_dot, cfg)
         done, status = termination(step, t, X, rho, V2, stop_radius, n_steps, metrics)
         if (step % log_every == 0 or done) and row < log.shape[0]:
-            write_row(log, row, t, X, tau, rho, z, V2, cfg.target, cfg.current_table,
-                      cfg.current_mode)
+            write_row(log, row, t, st, cfg.target, cfg.current_table, cfg.current_mode)
             row += 1
         if done:
-            return row, status, step, X, metrics
+            st.counters[C_STEP] = step
+            st.counters[C_STATUS] = status
+            return row
         p_old[:] = X[0:3]
-        X = rk4_closed_loop(t, X, q_ref, cfg.dt, cfg, k1)
+        X[:] = rk4_closed_loop(t, X, q_ref, cfg.dt, cfg, k1)
         account(X, p_old, tau, cfg.dt, metrics)
         step += 1
+        if step >= step_end:  # the slice ends; the next one starts at this step
+            st.counters[C_STEP] = step
+            return row
 
 
 @njit
-def run_sampled(X0, q_ref0, cfg, log, rng):
+def advance_sampled(st, cfg, log, rng, step_end):
     """As on a vehicle: pings and fixes, the law at every control instant with its command
-    held over the plant steps between. Returns (rows, status, steps, final state, metrics)."""
-    X, q_ref, metrics = fresh_run(X0, q_ref0)
+    held over the plant steps between; from the state's step up to ``step_end`` (or the
+    run's end). Writes log rows from row 0 of ``log``; returns the rows written."""
+    X, q_ref, metrics, link, tau, aux = st.X, st.q_ref, st.metrics, st.link, st.tau, st.aux
     row = 0
-    step = 0
-    link = np.zeros(N_LINK)
+    step = st.counters[C_STEP]
     work = np.empty((5, N_PLANT))
     vc = np.empty(3)
     x = X[0:13]  # a view: the plant part of X, stepped in place
@@ -425,12 +485,7 @@ def run_sampled(X0, q_ref0, cfg, log, rng):
     control_steps, dt, table, veh = cfg.control_steps, cfg.dt, cfg.current_table, cfg.veh_plant
     stop_radius, n_steps, log_every = cfg.stop_radius, cfg.n_steps, cfg.log_every
     target, sensors, usbl, usbl_true = cfg.target, cfg.sensors, cfg.usbl, cfg.usbl_true
-    tau = np.zeros(4)
-    z = np.zeros(8)
-    q = q_ref.copy()
-    V2 = 0.0
-    rho = np.inf
-    path = 0.0
+    path = aux[A_PATH]
     constant_current = table.shape[0] == 1
     current_into(0.0, table, vc)
     done = False
@@ -442,8 +497,13 @@ def run_sampled(X0, q_ref0, cfg, log, rng):
         if step % ping_steps == 0:
             ping(t, X, link, metrics, target, sensors, usbl, usbl_true, rng)
         if step % control_steps == 0:
-            tau, q, z, V2, rho = control_instant(t, X, q_ref, tau, link, metrics, cfg, rng)
-            q_ref = q
+            tau_n, q, z, V2, rho = control_instant(t, X, q_ref, tau, link, metrics, aux, cfg,
+                                                   rng)
+            tau[:] = tau_n
+            q_ref[:] = q
+            st.z[:] = z
+            aux[A_V2] = V2
+            aux[A_RHO] = rho
             # the state only matters to the law at its instants: check it there
             done, status = termination(step, t, X, rho, V2, stop_radius, n_steps, metrics)
             for i in range(4):
@@ -453,12 +513,14 @@ def run_sampled(X0, q_ref0, cfg, log, rng):
         if step >= n_steps:
             done = True
         if (step % log_every == 0 or done) and row < log.shape[0]:
-            write_row(log, row, t, X, tau, rho, z, V2, cfg.target, cfg.current_table,
-                      cfg.current_mode)
+            write_row(log, row, t, st, target, table, cfg.current_mode)
             row += 1
         if done:
+            aux[A_PATH] = path
             metrics[M_PATH] = path
-            return row, status, step, X, metrics
+            st.counters[C_STEP] = step
+            st.counters[C_STATUS] = status
+            return row
         p0, p1, p2 = x[0], x[1], x[2]
         if not constant_current:
             current_into(t + 0.5 * dt, table, vc)
@@ -467,11 +529,16 @@ def run_sampled(X0, q_ref0, cfg, log, rng):
         for i in range(4):
             metrics[M_EFFORT + i] += tau[i] * tau[i] * dt
         step += 1
+        if step >= step_end:  # the slice ends; the next one starts at this step
+            aux[A_PATH] = path
+            metrics[M_PATH] = path
+            st.counters[C_STEP] = step
+            return row
 
 
-def run_closed_loop(X0, q_ref0, cfg, log, rng):
-    """Run the loop of ``cfg.mode`` (each mode is its own compiled kernel, so a run compiles
-    only what it uses). Returns (rows written, status, steps taken, final state, metrics)."""
+def advance(st, cfg, log, rng, step_end):
+    """Advance the run of ``cfg.mode`` (each mode is its own compiled kernel, so a run
+    compiles only what it uses) up to ``step_end``; returns the log rows written."""
     if cfg.mode == CONTINUOUS:
-        return run_continuous(X0, q_ref0, cfg, log)
-    return run_sampled(X0, q_ref0, cfg, log, rng)
+        return advance_continuous(st, cfg, log, step_end)
+    return advance_sampled(st, cfg, log, rng, step_end)
