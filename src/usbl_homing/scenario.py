@@ -6,6 +6,8 @@ Presets are TOML files shipped in ``usbl_homing/scenarios`` (scenarios) and
 ``usbl_homing/vehicles`` (vehicle data with their sources).
 """
 
+import dataclasses
+import json
 import tomllib
 import warnings
 from dataclasses import dataclass
@@ -54,10 +56,218 @@ def _vehicle_file(name):
     return tomllib.loads((_package_dir("vehicles") / f"{name}.toml").read_text())
 
 
-# ---------------------------------------------------------------- small typed readers
+# ---------------------------------------------------------------- the field table
+
+REQUIRED = object()  # a Field default: the key must be given (by the file or a preset)
+
+
+@dataclass(frozen=True)
+class Field:
+    """One scenario key, declared once: what it holds, its unit and allowed range, its
+    default, the modes that use it and its doc line. The loader reads every key through its
+    Field, so every key gets the same checks (type, shape, finiteness, range), and the
+    reference page docs/scenario-reference.md is made from this table.
+
+    ``kind``: number, integer, vector (``n`` numbers), matrix3 (3 numbers = a diagonal, or
+    3x3), choice (``choices``), bool, text, or special (read by its own code, which still
+    takes ``low``/``high`` from here). Numbers must be finite unless ``allow_inf`` (then
+    +inf means unlimited). ``modes``: the simulation modes that use the key; in the other
+    mode a key given is refused, never ignored."""
+
+    key: str
+    kind: str
+    default: object = REQUIRED
+    low: float = None
+    high: float = None
+    low_open: bool = False
+    n: int = None
+    choices: tuple = None
+    allow_inf: bool = False
+    unit: str = ""
+    modes: tuple = ("continuous", "sampled")
+    doc: str = ""
+
+
+SAMPLED = ("sampled",)
+_F = Field
+FIELDS = [
+    _F("name", "text", "", doc="the scenario's name (default: the file name)"),
+    _F("description", "text", "", doc="one line shown by `usbl-homing scenarios`"),
+    # vehicle: a preset and/or the parameters of model (2)
+    _F("vehicle.preset", "special", None, doc="a vehicle preset (`usbl-homing vehicles`)"),
+    _F("vehicle.mass_matrix_kg", "matrix3", low=0.0, high=1e9, unit="kg",
+       doc="M of (2), added mass included (or give rigid_body_mass_kg and added_mass_kg)"),
+    _F("vehicle.rigid_body_mass_kg", "matrix3", None, low=0.0, high=1e9, unit="kg",
+       doc="M_RB: the mass (3 numbers m, m, m, or 3x3); M = M_RB + M_A"),
+    _F("vehicle.added_mass_kg", "matrix3", None, low=-1e9, high=1e9, unit="kg",
+       doc="M_A = -diag(X_udot, Y_vdot, Z_wdot) (positive for a hull), or 3x3"),
+    _F("vehicle.inertia_kgm2", "matrix3", low=0.0, high=1e9, unit="kg m^2",
+       doc="J of (2), added inertia included (or rigid_body_inertia_kgm2 + added_inertia_kgm2)"),
+    _F("vehicle.rigid_body_inertia_kgm2", "matrix3", None, low=-1e9, high=1e9, unit="kg m^2",
+       doc="I_RB about the body origin"),
+    _F("vehicle.added_inertia_kgm2", "matrix3", None, low=-1e9, high=1e9, unit="kg m^2",
+       doc="J_A = -diag(K_pdot, M_qdot, N_rdot), or 3x3"),
+    _F("vehicle.linear_damping", "vector", n=6, low=0.0, high=1e9,
+       unit="N s/m, N m s/rad", doc="[X_u, Y_v, Z_w, K_p, M_q, N_r] as magnitudes (>= 0)"),
+    _F("vehicle.quadratic_damping", "vector", n=6, low=0.0, high=1e9,
+       unit="N s^2/m^2, N m s^2/rad^2", doc="[X_|u|u, ..., N_|r|r] as magnitudes"),
+    _F("vehicle.weight_N", "number", low=0.0, high=1e10, unit="N", doc="W"),
+    _F("vehicle.buoyancy_N", "number", low=0.0, high=1e10, unit="N",
+       doc="B (a warning names the net force when it differs from W)"),
+    _F("vehicle.ballast", "choice", "as-given", choices=("as-given", "neutral"),
+       doc="\"neutral\": B is set equal to W (the paper's assumption)"),
+    _F("vehicle.center_of_buoyancy_m", "vector", n=3, low=-100.0, high=100.0, unit="m",
+       doc="r_B relative to the centre of mass, body axes, z down"),
+    _F("vehicle.max_force_N", "number", float("inf"), low=0.0, low_open=True, high=1e9,
+       allow_inf=True, unit="N", doc="surge force limit (inf: none)"),
+    _F("vehicle.max_torque_Nm", "vector", [float("inf")] * 3, n=3, low=0.0, low_open=True,
+       high=1e9, allow_inf=True, unit="N m", doc="[τ_p, τ_q, τ_r] limits"),
+    # array
+    _F("array.preset", "choice", None, choices=tuple(sorted(ARRAY_PRESETS)),
+       doc="receiver geometry preset (or receivers_m)"),
+    _F("array.radius_m", "number", 0.1, low=1e-3, high=10.0, unit="m",
+       doc="radius of a preset array"),
+    _F("array.receivers_m", "special", None, low=-10.0, high=10.0, unit="m",
+       doc="[[x, y, z], ...]: >= 4 receivers, not coplanar, about the acoustic centre"),
+    _F("array.mount_position_m", "vector", [0.0, 0.0, 0.0], n=3, low=-100.0, high=100.0,
+       unit="m", doc="the array centre in the body frame (a lever arm)"),
+    _F("array.sound_speed_mps", "number", 1500.0, low=100.0, high=10000.0, unit="m/s",
+       doc="the sound speed the estimator assumes"),
+    _F("array.measurement_model", "choice", "plane-wave", choices=tuple(MEASUREMENT_MODELS),
+       doc="TDOA from eq. (3), or each time of arrival from the exact geometry"),
+    # geometry of the run
+    _F("target.position_ned_m", "vector", n=3, low=-1e7, high=1e7, unit="m",
+       doc="the transponder, NED"),
+    _F("initial.position_ned_m", "vector", n=3, low=-1e7, high=1e7, unit="m",
+       doc="the start, NED"),
+    _F("initial.euler_deg", "vector", [0.0, 0.0, 0.0], n=3, low=-720.0, high=720.0,
+       unit="deg", doc="[roll, pitch, yaw], ZYX"),
+    _F("initial.velocity_body_mps", "vector", [0.0, 0.0, 0.0], n=3, low=-50.0, high=50.0,
+       unit="m/s", doc="v_r(0), relative to the water"),
+    _F("initial.angular_velocity_body_radps", "vector", [0.0, 0.0, 0.0], n=3, low=-20.0,
+       high=20.0, unit="rad/s", doc="ω(0)"),
+    _F("initial.free_direction_body", "special", "level", low=-1e3, high=1e3,
+       doc="d20: \"level\", \"minimal-rotation\" or a body vector [x, y, z]"),
+    # current
+    _F("current.model", "choice", "constant", choices=("constant", "gauss-markov", "series"),
+       doc="constant (Section V), Gauss-Markov or your samples (Remark 2)"),
+    _F("current.velocity_ned_mps", "vector", [0.0, 0.0, 0.0], n=3, low=-20.0, high=20.0,
+       unit="m/s", doc="the current (or its mean), NED, the direction the water flows toward"),
+    _F("current.time_constant_s", "number", 600.0, low=0.0, low_open=True, high=1e7,
+       unit="s", doc="gauss-markov: τ"),
+    _F("current.sigma_mps", "number", 0.1, low=0.0, high=10.0, unit="m/s",
+       doc="gauss-markov: stationary std per axis"),
+    _F("current.sample_period_s", "number", 10.0, low=1e-3, high=1e6, unit="s",
+       doc="gauss-markov: sample period (at most 1e6 samples per run)"),
+    _F("current.times_s", "special", None, low=-1e9, high=1e9, unit="s",
+       doc="series: strictly increasing sample times"),
+    _F("current.velocities_ned_mps", "special", None, low=-20.0, high=20.0, unit="m/s",
+       doc="series: one [v_n, v_e, v_d] per time"),
+    # controller and observer
+    _F("controller.desired_speed_mps", "number", low=1e-3, high=50.0, unit="m/s",
+       doc="V_d > 0 (and > |v_c|, Appendix G)"),
+    _F("controller.k1", "number", low=0.0, low_open=True, high=1e4, unit="1/s",
+       doc="k1 of (11)"),
+    _F("controller.K2", "matrix3", low=-1e6, high=1e6, unit="1/s",
+       doc="K2 of (12): symmetric positive definite"),
+    _F("controller.K3", "matrix3", low=-1e6, high=1e6, unit="1/s",
+       doc="K3 of (13): positive definite"),
+    _F("controller.current", "choice", "none", choices=("none", "known", "observer"),
+       doc="what the law is told of the current"),
+    _F("controller.current_limit", "number", 0.9, low=0.0, low_open=True, high=0.999,
+       doc="the estimate guard: |v̂_c| is kept <= this times V_d"),
+    _F("observer.k_obs", "number", 10.0, low=0.0, low_open=True, high=1e4, unit="1/s",
+       doc="k_obs of (25)"),
+    _F("observer.initial_current_body_mps", "vector", [0.0, 0.0, 0.0], n=3, low=-20.0,
+       high=20.0, unit="m/s", doc="v̂_c(0); ê(0) = e(0)"),
+    # simulation
+    _F("simulation.mode", "choice", "continuous", choices=("continuous", "sampled"),
+       doc="the paper's continuous loop, or sampled with a zero-order hold"),
+    _F("simulation.dt_s", "number", 0.01, low=1e-6, high=1.0, unit="s", doc="RK4 step"),
+    _F("simulation.control_period_s", "number", None, low=1e-6, high=100.0, unit="s",
+       modes=SAMPLED, doc="a whole multiple of dt_s (default: dt_s)"),
+    _F("simulation.t_max_s", "number", 2000.0, low=0.0, low_open=True, high=1e7, unit="s",
+       doc="end of the run if the vehicle does not arrive"),
+    _F("simulation.stop_radius_m", "special", "r_min", low=0.0, low_open=True, high=1e7,
+       unit="m", doc="\"r_min\" (R_min of (14), or (23) with a current) or metres"),
+    _F("simulation.allow_inside_r_min", "bool", False,
+       doc="accept a stop radius inside R_min, where the theorems do not hold"),
+    _F("simulation.log_every", "integer", 10, low=1, high=1e9,
+       doc="plant steps per logged row"),
+    # sensors (sampled mode)
+    _F("sensors.dvl_sigma_mps", "number", 0.0, low=0.0, high=10.0, unit="m/s", modes=SAMPLED,
+       doc="DVL noise, each axis"),
+    _F("sensors.roll_pitch_sigma_deg", "number", 0.0, low=0.0, high=90.0, unit="deg",
+       modes=SAMPLED, doc="AHRS roll and pitch noise"),
+    _F("sensors.yaw_sigma_deg", "number", 0.0, low=0.0, high=180.0, unit="deg",
+       modes=SAMPLED, doc="AHRS yaw noise"),
+    _F("sensors.gyro_sigma_degps", "number", 0.0, low=0.0, high=1e3, unit="deg/s",
+       modes=SAMPLED, doc="gyro noise"),
+    _F("sensors.accelerometer", "bool", False, modes=SAMPLED,
+       doc="Remark 3: measured v̇_r in ω̇_d"),
+    _F("sensors.accel_sigma_mps2", "number", 0.0, low=0.0, high=100.0, unit="m/s^2",
+       modes=SAMPLED, doc="accelerometer noise"),
+    # the USBL link (sampled mode)
+    _F("usbl.range_time_sigma_s", "number", 0.0, low=0.0, high=1.0, unit="s", modes=SAMPLED,
+       doc="common mode: noise on the one-way travel time"),
+    _F("usbl.toa_sigma_s", "number", 0.0, low=0.0, high=0.01, unit="s", modes=SAMPLED,
+       doc="differential mode: noise on each receiver's time of arrival"),
+    _F("usbl.ping_period_s", "special", "control", low=1e-6, high=1e4, unit="s",
+       modes=SAMPLED, doc="\"control\" or a whole multiple of the control period"),
+    _F("usbl.acoustic_latency", "bool", False, modes=SAMPLED,
+       doc="the reply arrives 2ρ/c after the ping"),
+    _F("usbl.dropout_probability", "number", 0.0, low=0.0, high=1.0, modes=SAMPLED,
+       doc="p0 of p = p0 + k ρ per ping"),
+    _F("usbl.dropout_per_km", "number", 0.0, low=0.0, high=1e3, unit="1/km", modes=SAMPLED,
+       doc="k of p = p0 + k ρ"),
+    _F("usbl.outlier_probability", "number", 0.0, low=0.0, high=1.0, modes=SAMPLED,
+       doc="chance a fix is an outlier"),
+    _F("usbl.outlier_magnitude_m", "number", 10.0, low=0.0, high=1e4, unit="m", modes=SAMPLED,
+       doc="how far an outlier is moved"),
+    _F("usbl.gate", "choice", "none", choices=("none", "innovation"), modes=SAMPLED,
+       doc="innovation gate on the fixes"),
+    _F("usbl.gate_sigmas", "number", 4.0, low=0.0, low_open=True, high=1e3, modes=SAMPLED,
+       doc="gate threshold g"),
+    _F("usbl.gate_floor_m", "number", 1.0, low=0.0, low_open=True, high=1e4, unit="m",
+       modes=SAMPLED, doc="floor of the gate's covariance"),
+    _F("usbl.gate_max_rejections", "integer", 5, low=0, high=1e6, modes=SAMPLED,
+       doc="after more rejections in a row the next fix is taken"),
+    _F("usbl.sound_speed_error_mps", "number", 0.0, low=-500.0, high=500.0, unit="m/s",
+       modes=SAMPLED, doc="true minus assumed sound speed"),
+    _F("usbl.misalignment_deg", "vector", [0.0, 0.0, 0.0], n=3, low=-180.0, high=180.0,
+       unit="deg", modes=SAMPLED, doc="the receivers turned by these ZYX angles"),
+    _F("actuators.saturation", "bool", False, doc="clip each channel to the vehicle's limits"),
+    _F("uncertainty.fraction", "number", 0.0, low=0.0, high=0.9,
+       doc="plant M, J and damping each times U(1-f, 1+f), drawn per run"),
+    _F("uncertainty.mass_factors", "vector", None, n=3, low=0.0, low_open=True, high=10.0,
+       doc="fixed factors on M's diagonal (give all four lists)"),
+    _F("uncertainty.inertia_factors", "vector", None, n=3, low=0.0, low_open=True, high=10.0,
+       doc="fixed factors on J's diagonal"),
+    _F("uncertainty.linear_damping_factors", "vector", None, n=6, low=0.0, low_open=True,
+       high=10.0, doc="fixed factors on the linear damping"),
+    _F("uncertainty.quadratic_damping_factors", "vector", None, n=6, low=0.0, low_open=True,
+       high=10.0, doc="fixed factors on the quadratic damping"),
+]
+FIELD = {f.key: f for f in FIELDS}
+HINTS = {"vehicle.mass_kg": " (M includes added mass: give vehicle.rigid_body_mass_kg and "
+                            "vehicle.added_mass_kg, or vehicle.mass_matrix_kg)"}
+SECTIONS = ("vehicle", "array", "target", "initial", "current", "controller", "observer",
+            "simulation", "sensors", "usbl", "actuators", "uncertainty", "random")
+
+
+def _fmt(x):
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+def _range_text(f):
+    lo = "" if f.low is None else f"{'>' if f.low_open else '>='} {_fmt(f.low)}"
+    hi = "" if f.high is None else f"<= {_fmt(f.high)}"
+    return " and ".join(x for x in (lo, hi) if x)
+
 
 class _Section:
-    """Reads the keys of one TOML table, remembering which were used to refuse the rest."""
+    """Reads the keys of one TOML table through the field table, remembering which were
+    used to refuse the rest."""
 
     def __init__(self, data, name):
         if not isinstance(data, dict):
@@ -67,6 +277,9 @@ class _Section:
     def field(self, key):
         return f"{self.name}.{key}" if self.name else key
 
+    def spec(self, key):
+        return FIELD[self.field(key)]
+
     def has(self, key):
         return key in self.data
 
@@ -74,87 +287,151 @@ class _Section:
         self.used.add(key)
         return self.data.get(key, default)
 
-    def number(self, key, default=None, low=None, high=None, low_open=False, integer=False):
-        val = self.raw(key, default)
-        f = self.field(key)
-        if val is None:
-            raise ScenarioError(f"{f}: required")
-        if isinstance(val, bool) or not isinstance(val, (int, float)):
-            raise ScenarioError(f"{f}: must be a number, got {val!r}")
-        if integer and (not float(val).is_integer()):
-            raise ScenarioError(f"{f}: must be a whole number, got {val!r}")
-        val = float(val)
-        if not np.isfinite(val) and not (val == np.inf and high is None):
-            raise ScenarioError(f"{f}: must be finite, got {val}")
-        if low is not None and (val <= low if low_open else val < low):
-            raise ScenarioError(f"{f}: must be {'>' if low_open else '>='} {low:g}, got {val:g}")
-        if high is not None and val > high:
-            raise ScenarioError(f"{f}: must be <= {high:g}, got {val:g}")
-        return int(val) if integer else val
-
-    def vector(self, key, n, default=None):
-        val = self.raw(key, default)
-        f = self.field(key)
-        if val is None:
-            raise ScenarioError(f"{f}: required ({n} numbers)")
-        try:
-            arr = np.array(val, dtype=float)
-        except (TypeError, ValueError):
-            raise ScenarioError(f"{f}: must be a list of {n} numbers, got {val!r}") from None
-        if arr.shape != (n,) or any(isinstance(x, bool) for x in val):
-            raise ScenarioError(f"{f}: must be a list of {n} numbers, got {val!r}")
-        if not np.all(np.isfinite(arr) | (arr == np.inf)):
-            raise ScenarioError(f"{f}: must be finite numbers, got {val!r}")
-        return arr
-
-    def matrix3(self, key, default=None):
-        """3 numbers (a diagonal) or a 3x3 nested list."""
-        val = self.raw(key, default)
-        f = self.field(key)
-        try:
-            arr = np.array(val, dtype=float)
-        except (TypeError, ValueError):
-            arr = None
-        if arr is None or arr.shape not in ((3,), (3, 3)) or not np.all(np.isfinite(arr)):
-            raise ScenarioError(f"{f}: must be 3 numbers (a diagonal) or a 3x3 list, got {val!r}")
-        return np.diag(arr) if arr.shape == (3,) else arr
-
-    def choice(self, key, allowed, default=None):
-        val = self.raw(key, default)
-        if val not in allowed:
-            raise ScenarioError(f"{self.field(key)}: must be one of "
-                                f"{', '.join(repr(a) for a in allowed)}, got {val!r}")
-        return val
-
-    def boolean(self, key, default=False):
-        val = self.raw(key, default)
-        if not isinstance(val, bool):
-            raise ScenarioError(f"{self.field(key)}: must be true or false, got {val!r}")
-        return val
-
-    def text(self, key, default=""):
-        val = self.raw(key, default)
-        if not isinstance(val, str):
-            raise ScenarioError(f"{self.field(key)}: must be a string, got {val!r}")
-        return val
-
     def sub(self, key):
         self.used.add(key)
         return _Section(self.data.get(key, {}), self.field(key))
 
     def finish(self):
+        """Refuse the keys nobody read, listing the ones allowed here."""
         unknown = sorted(set(self.data) - self.used)
         if unknown:
             where = self.name or "top level"
-            raise ScenarioError(f"{self.field(unknown[0])}: unknown key in {where}; allowed: "
-                                f"{', '.join(sorted(self.used))}")
+            prefix = f"{self.name}." if self.name else ""
+            allowed = sorted(f.key[len(prefix):] for f in FIELDS if f.key.startswith(prefix)
+                             and "." not in f.key[len(prefix):]) if self.name else sorted(
+                self.used)
+            hint = HINTS.get(self.field(unknown[0]), "")
+            raise ScenarioError(f"{self.field(unknown[0])}: unknown key in {where}{hint}; "
+                                f"allowed: {', '.join(allowed)}")
+
+    def get(self, key):
+        """The value of ``key`` read and checked as its Field says (its default if absent)."""
+        f = self.spec(key)
+        if not self.has(key):
+            self.used.add(key)
+            if f.default is REQUIRED:
+                raise ScenarioError(f"{f.key}: required" + (f" ({f.doc})" if f.doc else ""))
+            if f.default is None:
+                return None
+            if f.kind in ("vector", "matrix3"):
+                return self._array(f, f.default)
+            return f.default
+        val = self.raw(key)
+        if f.kind in ("number", "integer"):
+            return self._number(f, val)
+        if f.kind in ("vector", "matrix3"):
+            return self._array(f, val)
+        if f.kind == "choice":
+            if not isinstance(val, str) or val not in f.choices:
+                raise ScenarioError(f"{f.key}: must be one of "
+                                    f"{', '.join(repr(a) for a in f.choices)}, got {val!r}")
+            return val
+        if f.kind == "bool":
+            if not isinstance(val, bool):
+                raise ScenarioError(f"{f.key}: must be true or false, got {val!r}")
+            return val
+        if f.kind == "text":
+            if not isinstance(val, str):
+                raise ScenarioError(f"{f.key}: must be a string, got {val!r}")
+            return val
+        raise AssertionError(f"{f.key} is read by its own code")
+
+    @staticmethod
+    def _number(f, val):
+        if isinstance(val, bool) or not isinstance(val, (int, float)):
+            raise ScenarioError(f"{f.key}: must be a number{f' ({f.unit})' if f.unit else ''}, "
+                                f"got {val!r}")
+        x = float(val)
+        if f.kind == "integer" and not (np.isfinite(x) and x.is_integer()):
+            raise ScenarioError(f"{f.key}: must be a whole number, got {val!r}")
+        return _check_range(f, x, val)
+
+    @staticmethod
+    def _array(f, val):
+        shapes = ((f.n,),) if f.kind == "vector" else ((3,), (3, 3))
+        what = f"a list of {f.n} numbers" if f.kind == "vector" else (
+            "3 numbers (a diagonal) or a 3x3 list")
+        try:
+            bad = _has_bool(val) or isinstance(val, (str, bytes))
+            arr = None if bad else np.array(val, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            arr = None
+        if arr is None or arr.shape not in shapes:
+            raise ScenarioError(f"{f.key}: must be {what}, got {_short_repr(val)}")
+        for x in arr.ravel():
+            _check_range(f, float(x), val)
+        return np.diag(arr) if f.kind == "matrix3" and arr.shape == (3,) else arr
+
+
+def _has_bool(val):
+    if isinstance(val, bool):
+        return True
+    if isinstance(val, (list, tuple)):
+        return any(_has_bool(v) for v in val)
+    return False
+
+
+def _short_repr(val):
+    text = repr(val)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _check_range(f, x, shown):
+    """x against its Field's finiteness and range; ``shown`` is what the user wrote."""
+    where = f"{f.key}: " + ("each value " if f.kind in ("vector", "matrix3") else "")
+    unit = f" {f.unit}" if f.unit and f.kind in ("number", "integer") else ""
+    if np.isnan(x) or (np.isinf(x) and not (f.allow_inf and x > 0)):
+        raise ScenarioError(f"{where}must be finite{' (or inf)' if f.allow_inf else ''}, "
+                            f"got {_short_repr(shown)}")
+    if np.isinf(x):
+        return x
+    if f.low is not None and (x <= f.low if f.low_open else x < f.low) or (
+            f.high is not None and x > f.high):
+        raise ScenarioError(f"{where}must be {_range_text(f)}{unit}, got {_short_repr(shown)}")
+    return int(x) if f.kind == "integer" else x
+
+
+def _number_of(field_key, val):
+    """A ``special`` field's number, checked against its table entry."""
+    f = FIELD[field_key]
+    return _Section._number(dataclasses.replace(f, kind="number"), val)
+
+
+def reference_markdown():
+    """docs/scenario-reference.md, made from FIELDS (a test keeps the file current)."""
+    lines = ["# Scenario reference", "",
+             "Every key of a scenario file, from the loader's own field table "
+             "(`usbl_homing.scenario.FIELDS`). Units are in the key names; angles are "
+             "radians except keys ending in `_deg`. Unknown keys are refused; a key that the "
+             "chosen `simulation.mode` does not use is refused, never ignored. "
+             "The `[random]` table is described in docs/campaigns.md.", ""]
+    section = None
+    for f in FIELDS:
+        sec = f.key.split(".")[0] if "." in f.key else "top level"
+        if sec != section:
+            section = sec
+            lines += ["", f"## `[{sec}]`" if sec != "top level" else "## top level", "",
+                      "| key | kind | default | allowed | unit | modes | meaning |",
+                      "|---|---|---|---|---|---|---|"]
+        default = ("required" if f.default is REQUIRED else "—" if f.default is None
+                   else json.dumps(f.default) if not isinstance(f.default, float)
+                   else _fmt(f.default))
+        allowed = ", ".join(f"`{c}`" for c in f.choices) if f.choices else _range_text(f)
+        if f.allow_inf:
+            allowed += " (or inf)"
+        kind = f"vector({f.n})" if f.kind == "vector" else f.kind
+        modes = "sampled" if f.modes == SAMPLED else "all"
+        name = f.key.split(".", 1)[-1]
+        lines.append(f"| `{name}` | {kind} | {default} | {allowed} | {f.unit} | {modes} | "
+                     f"{f.doc} |")
+    return "\n".join(lines) + "\n"
 
 
 def _positive_definite(field, A, symmetric=True):
     if symmetric and not np.allclose(A, A.T, rtol=1e-12, atol=0.0):
         raise ScenarioError(f"{field}: must be symmetric")
     eig = np.linalg.eigvalsh(0.5 * (A + A.T))
-    if eig[0] <= 0.0:
+    if not np.all(np.isfinite(eig)) or eig[0] <= 0.0:
         raise ScenarioError(f"{field}: must be positive definite "
                             f"(smallest eigenvalue {eig[0]:.6g} <= 0)")
     return A
@@ -216,31 +493,37 @@ class CurrentModel:
                 "the current it uses back (controller.current_limit)")
 
 
-def _read_current(sec):
-    model = sec.choice("model", ("constant", "gauss-markov", "series"), default="constant")
-    mean = sec.vector("velocity_ned_mps", 3, default=[0.0, 0.0, 0.0])
+def _read_current(sec, t_max):
+    model = sec.get("model")
+    mean = sec.get("velocity_ned_mps")
     if model == "constant":
         return CurrentModel(model=model, mean_ned=mean)
     if model == "gauss-markov":
-        return CurrentModel(
-            model=model, mean_ned=mean,
-            time_constant_s=sec.number("time_constant_s", default=600.0, low=0.0, low_open=True),
-            sigma_mps=sec.number("sigma_mps", default=0.1, low=0.0),
-            sample_period_s=sec.number("sample_period_s", default=10.0, low=0.0, low_open=True))
+        T = sec.get("sample_period_s")
+        if t_max / T > 1e6:
+            raise ScenarioError(f"current.sample_period_s: {T:g} s over simulation.t_max_s = "
+                                f"{t_max:g} s makes {t_max / T:.3g} samples (at most 1e6); "
+                                "use a longer period")
+        return CurrentModel(model=model, mean_ned=mean, time_constant_s=sec.get("time_constant_s"),
+                            sigma_mps=sec.get("sigma_mps"), sample_period_s=T)
     times = sec.raw("times_s")
     vels = sec.raw("velocities_ned_mps")
     try:
-        times = np.array(times, dtype=float)
-        vels = np.array(vels, dtype=float)
-    except (TypeError, ValueError):
+        times = None if _has_bool(times) else np.array(times, dtype=float)
+        vels = None if _has_bool(vels) else np.array(vels, dtype=float)
+    except (TypeError, ValueError, OverflowError):
         times = vels = None
-    if times is None or times.ndim != 1 or times.size < 1 or not np.all(np.isfinite(times)):
-        raise ScenarioError("current.times_s: must be a list of at least one time in seconds")
+    if times is None or times.ndim != 1 or times.size < 1 or times.size > 1_000_000:
+        raise ScenarioError("current.times_s: must be a list of 1 to 1e6 times in seconds")
+    for x in times:
+        _number_of("current.times_s", float(x))
     if np.any(np.diff(times) <= 0):
         raise ScenarioError("current.times_s: must be strictly increasing")
-    if vels is None or vels.shape != (times.size, 3) or not np.all(np.isfinite(vels)):
+    if vels is None or vels.shape != (times.size, 3):
         raise ScenarioError(f"current.velocities_ned_mps: must be {times.size} rows of "
                             "[v_n, v_e, v_d] (one per current.times_s)")
+    for x in vels.ravel():
+        _number_of("current.velocities_ned_mps", float(x))
     return CurrentModel(model=model, mean_ned=vels[0], times_s=times, velocities_ned=vels)
 
 
@@ -308,12 +591,12 @@ class Realism:
 def _read_realism(top, control_period):
     se = top.sub("sensors")
     kw = dict(
-        dvl_sigma=se.number("dvl_sigma_mps", default=0.0, low=0.0),
-        roll_pitch_sigma=np.deg2rad(se.number("roll_pitch_sigma_deg", default=0.0, low=0.0)),
-        yaw_sigma=np.deg2rad(se.number("yaw_sigma_deg", default=0.0, low=0.0)),
-        gyro_sigma=np.deg2rad(se.number("gyro_sigma_degps", default=0.0, low=0.0)),
-        use_accel=se.boolean("accelerometer", default=False),
-        accel_sigma=se.number("accel_sigma_mps2", default=0.0, low=0.0),
+        dvl_sigma=se.get("dvl_sigma_mps"),
+        roll_pitch_sigma=np.deg2rad(se.get("roll_pitch_sigma_deg")),
+        yaw_sigma=np.deg2rad(se.get("yaw_sigma_deg")),
+        gyro_sigma=np.deg2rad(se.get("gyro_sigma_degps")),
+        use_accel=se.get("accelerometer"),
+        accel_sigma=se.get("accel_sigma_mps2"),
     )
     se.finish()
     us = top.sub("usbl")
@@ -321,46 +604,42 @@ def _read_realism(top, control_period):
     if ping == "control":
         ping = None
     else:
-        ping = us.number("ping_period_s", low=0.0, low_open=True)
+        if isinstance(ping, str):
+            raise ScenarioError(f"usbl.ping_period_s: must be \"control\" or a number of seconds, "
+                                f"got {ping!r}")
+        ping = _number_of("usbl.ping_period_s", ping)
         ratio = ping / control_period
         if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
             raise ScenarioError(f"usbl.ping_period_s: must be \"control\" or a whole multiple "
                                 f"(>= 1) of simulation.control_period_s = {control_period:g} s, "
                                 f"got {ping:g} s")
     kw.update(
-        range_time_sigma=us.number("range_time_sigma_s", default=0.0, low=0.0),
-        toa_sigma=us.number("toa_sigma_s", default=0.0, low=0.0),
+        range_time_sigma=us.get("range_time_sigma_s"),
+        toa_sigma=us.get("toa_sigma_s"),
         ping_period=ping,
-        latency=us.boolean("acoustic_latency", default=False),
-        dropout_probability=us.number("dropout_probability", default=0.0, low=0.0, high=1.0),
-        dropout_per_km=us.number("dropout_per_km", default=0.0, low=0.0),
-        outlier_probability=us.number("outlier_probability", default=0.0, low=0.0, high=1.0),
-        outlier_magnitude=us.number("outlier_magnitude_m", default=10.0, low=0.0),
-        gate=us.choice("gate", ("none", "innovation"), default="none"),
-        gate_sigmas=us.number("gate_sigmas", default=4.0, low=0.0, low_open=True),
-        gate_floor=us.number("gate_floor_m", default=1.0, low=0.0, low_open=True),
-        gate_max_rejections=us.number("gate_max_rejections", default=5, low=0, integer=True),
-        sound_speed_error=us.number("sound_speed_error_mps", default=0.0, low=-500.0,
-                                    high=500.0),
-        misalignment=np.deg2rad(us.vector("misalignment_deg", 3, default=[0.0, 0.0, 0.0])),
+        latency=us.get("acoustic_latency"),
+        dropout_probability=us.get("dropout_probability"),
+        dropout_per_km=us.get("dropout_per_km"),
+        outlier_probability=us.get("outlier_probability"),
+        outlier_magnitude=us.get("outlier_magnitude_m"),
+        gate=us.get("gate"),
+        gate_sigmas=us.get("gate_sigmas"),
+        gate_floor=us.get("gate_floor_m"),
+        gate_max_rejections=us.get("gate_max_rejections"),
+        sound_speed_error=us.get("sound_speed_error_mps"),
+        misalignment=np.deg2rad(us.get("misalignment_deg")),
     )
     us.finish()
     ac = top.sub("actuators")
-    kw["saturation"] = ac.boolean("saturation", default=False)
+    kw["saturation"] = ac.get("saturation")
     ac.finish()
     un = top.sub("uncertainty")
-    kw["uncertainty"] = un.number("fraction", default=0.0, low=0.0, high=0.9)
-    fixed = {}
-    for key, n in (("mass_factors", 3), ("inertia_factors", 3), ("linear_damping_factors", 6),
-                   ("quadratic_damping_factors", 6)):
-        if un.has(key):
-            f = un.vector(key, n)
-            if np.any(f <= 0):
-                raise ScenarioError(f"uncertainty.{key}: must be {n} numbers > 0")
-            fixed[key] = f
+    kw["uncertainty"] = un.get("fraction")
+    names = ("mass_factors", "inertia_factors", "linear_damping_factors",
+             "quadratic_damping_factors")
+    fixed = {key: un.get(key) for key in names if un.has(key)}
     if fixed and len(fixed) != 4:
-        missing = sorted({"mass_factors", "inertia_factors", "linear_damping_factors",
-                          "quadratic_damping_factors"} - set(fixed))
+        missing = sorted(set(names) - set(fixed))
         raise ScenarioError(f"uncertainty.{missing[0]}: required when any factor is fixed "
                             "(give all four lists, or none and a fraction)")
     if fixed and kw["uncertainty"] > 0:
@@ -379,9 +658,15 @@ RANDOM_KEYS = {  # name -> size; drawn in this order, from the run's generator, 
     "initial_velocity_body_mps": 3,
     "initial_angular_velocity_body_radps": 3,
     "target_position_ned_m": 3,
-    "current_speed_mps": 1,
-    "current_direction_deg": 1,  # horizontal, clockwise from north
+    # a start relative to the target: initial = target + r [cos e cos b, cos e sin b, -sin e]
+    "start_range_m": 1,
+    "start_bearing_deg": 1,  # from the target to the start, clockwise from north
+    "start_elevation_deg": 1,  # of the start above the target
+    "current_speed_mps": 1,  # horizontal speed
+    "current_direction_deg": 1,  # where the water flows toward, clockwise from north
 }
+POLAR_START = ("start_range_m", "start_bearing_deg", "start_elevation_deg")
+RANDOM_BOUND = 1e7  # |every drawn parameter| (m, deg, m/s)
 
 
 @dataclass(frozen=True, eq=False)
@@ -414,25 +699,39 @@ def _read_random(sec, Vd, current):
                                 "{ normal = [mean, std] }")
         kind, val = next(iter(spec.items()))
         try:
-            pair = np.array(val, dtype=float)
-        except (TypeError, ValueError):
+            pair = None if _has_bool(val) else np.array(val, dtype=float)
+        except (TypeError, ValueError, OverflowError):
             pair = None
         shape = (2,) if n == 1 else (2, n)
-        if pair is None or pair.shape != shape or not np.all(np.isfinite(pair)):
+        if pair is None or pair.shape != shape or not np.all(np.isfinite(pair)) or np.any(
+                np.abs(pair) > RANDOM_BOUND):
             what = "2 numbers" if n == 1 else f"2 lists of {n} numbers"
-            raise ScenarioError(f"{field}: {kind} needs {what}, got {val!r}")
+            raise ScenarioError(f"{field}: {kind} needs {what}, finite and within "
+                                f"±{RANDOM_BOUND:g}, got {_short_repr(val)}")
         a, b = pair[0], pair[1]
         if kind == "uniform" and np.any(b < a):
             raise ScenarioError(f"{field}: uniform needs low <= high, got {val!r}")
         if kind == "normal" and np.any(b < 0):
             raise ScenarioError(f"{field}: normal needs std >= 0, got {val!r}")
         out[key] = Distribution(kind, a, b)
+    if "start_range_m" in out:
+        dist = out["start_range_m"]
+        if dist.kind != "uniform" or dist.a <= 0:
+            raise ScenarioError("random.start_range_m: must be uniform on [low, high] with "
+                                "low > 0 m")
+    if "initial_position_ned_m" in out and any(k in out for k in POLAR_START):
+        raise ScenarioError("random.start_range_m: give either random.initial_position_ned_m "
+                            "or the polar start (start_range_m, start_bearing_deg, "
+                            "start_elevation_deg), not both")
+    vz = float(current.mean_ned[2])
     if "current_speed_mps" in out:
         dist = out["current_speed_mps"]
-        if dist.kind != "uniform" or dist.a < 0 or dist.b >= Vd:
+        if dist.kind != "uniform" or dist.a < 0 or dist.b ** 2 + vz ** 2 >= Vd ** 2:
             raise ScenarioError(
                 f"random.current_speed_mps: must be uniform on [low, high] with 0 <= low and "
-                f"high < controller.desired_speed_mps = {Vd:g} m/s (V_d > V_c, Appendix G)")
+                f"sqrt(high² + v_d²) < controller.desired_speed_mps = {Vd:g} m/s (V_d > V_c, "
+                f"Appendix G; v_d = {vz:g} m/s, the vertical current kept from "
+                "current.velocity_ned_mps)")
     if ("current_speed_mps" in out or "current_direction_deg" in out) and \
             current.model != "constant":
         raise ScenarioError("random.current_speed_mps: a drawn current needs current.model = "
@@ -475,9 +774,16 @@ class Scenario:
         return int(round(self.control_period / self.dt))
 
 
-_VEHICLE_KEYS = ("mass_matrix_kg", "inertia_kgm2", "linear_damping", "quadratic_damping",
-                 "weight_N", "buoyancy_N", "center_of_buoyancy_m")
+_MODEL_KEYS = ("linear_damping", "quadratic_damping", "weight_N", "buoyancy_N",
+               "center_of_buoyancy_m")
 _ACTUATOR_KEYS = ("max_force_N", "max_torque_Nm")
+# M = M_RB + M_A and J = J_RB + J_A: given whole, or as the two parts the literature lists
+_SUMS = {"mass_matrix_kg": ("rigid_body_mass_kg", "added_mass_kg"),
+         "inertia_kgm2": ("rigid_body_inertia_kgm2", "added_inertia_kgm2")}
+
+
+class VehicleWarning(UserWarning):
+    """A vehicle that runs but may not do what the user expects (e.g. W != B)."""
 
 
 def _read_vehicle(sec):
@@ -486,68 +792,101 @@ def _read_vehicle(sec):
     name = "custom"
     source = ""
     if preset is not None:
+        if not isinstance(preset, str):
+            raise ScenarioError(f"vehicle.preset: must be one of {', '.join(vehicle_presets())}, "
+                                f"got {_short_repr(preset)}")
         data = _vehicle_file(preset)
         base.update(data.get("model", {}))
         base.update({k: v for k, v in data.get("actuators", {}).items() if k in _ACTUATOR_KEYS})
         name = data.get("name", preset)
         source = data.get("source", {}).get("citation", "")
-    for key in _VEHICLE_KEYS + _ACTUATOR_KEYS:
+    merged = _Section(base, "vehicle")
+    for key in _MODEL_KEYS + _ACTUATOR_KEYS + tuple(_SUMS):
         if sec.has(key):
             base[key] = sec.raw(key)
-    sec.raw("mass_kg")  # informational, allowed
-    merged = _Section(base, sec.name)
-    for key in _VEHICLE_KEYS:
+    sums = {}
+    for whole, (rb, added) in _SUMS.items():
+        parts = [k for k in (rb, added) if sec.has(k)]
+        if parts and sec.has(whole):
+            raise ScenarioError(f"vehicle.{parts[0]}: give either vehicle.{whole} or "
+                                f"vehicle.{rb} and vehicle.{added}, not both")
+        if len(parts) == 1:
+            other = added if parts[0] == rb else rb
+            raise ScenarioError(f"vehicle.{other}: required with vehicle.{parts[0]} "
+                                f"({whole} = {rb} + {added})")
+        if parts:
+            sums[whole] = sec.get(rb) + sec.get(added)
+        elif whole not in base:
+            raise ScenarioError(f"vehicle.{whole}: required (no vehicle.preset gives it; or give "
+                                f"vehicle.{rb} and vehicle.{added})")
+    for key in _MODEL_KEYS:
         if key not in base:
-            raise ScenarioError(f"{sec.field(key)}: required (no vehicle.preset gives it)")
+            raise ScenarioError(f"vehicle.{key}: required (no vehicle.preset gives it)")
+    for key in ("mass_matrix_kg", "inertia_kgm2"):
+        if key not in sums:
+            sums[key] = merged.get(key)
+    weight, buoyancy = merged.get("weight_N"), merged.get("buoyancy_N")
+    ballast = sec.get("ballast")
+    if ballast == "neutral":
+        if sec.has("buoyancy_N"):
+            raise ScenarioError("vehicle.ballast: \"neutral\" sets buoyancy_N = weight_N; do "
+                                "not give vehicle.buoyancy_N too")
+        buoyancy = weight
     try:
         return Vehicle(
-            name=name,
-            M=merged.matrix3("mass_matrix_kg"), J=merged.matrix3("inertia_kgm2"),
-            linear_damping=merged.vector("linear_damping", 6),
-            quadratic_damping=merged.vector("quadratic_damping", 6),
-            weight_N=merged.number("weight_N", low=0.0),
-            buoyancy_N=merged.number("buoyancy_N", low=0.0),
-            r_B=merged.vector("center_of_buoyancy_m", 3),
-            max_force_N=merged.number("max_force_N", default=np.inf, low=0.0, low_open=True),
-            max_torque_Nm=merged.vector("max_torque_Nm", 3, default=[np.inf] * 3),
+            name=name, M=sums["mass_matrix_kg"], J=sums["inertia_kgm2"],
+            linear_damping=merged.get("linear_damping"),
+            quadratic_damping=merged.get("quadratic_damping"),
+            weight_N=weight, buoyancy_N=buoyancy, r_B=merged.get("center_of_buoyancy_m"),
+            max_force_N=merged.get("max_force_N"), max_torque_Nm=merged.get("max_torque_Nm"),
             source=source,
         )
     except ParameterError as exc:
-        raise ScenarioError(f"{sec.name}.{exc}") from None
+        raise ScenarioError(f"vehicle.{exc}") from None
 
 
 def _read_array(sec):
-    preset = sec.raw("preset")
+    preset = sec.get("preset")
     if preset is not None and sec.has("receivers_m"):
-        raise ScenarioError(f"{sec.field('receivers_m')}: give either array.preset or "
-                            "array.receivers_m, not both")
+        raise ScenarioError("array.receivers_m: give either array.preset or array.receivers_m, "
+                            "not both")
     if preset is not None:
-        if preset not in ARRAY_PRESETS:
-            raise ScenarioError(f"{sec.field('preset')}: must be one of "
-                                f"{', '.join(sorted(ARRAY_PRESETS))}, got {preset!r}")
-        radius = sec.number("radius_m", default=0.1, low=0.0, low_open=True)
-        receivers = ARRAY_PRESETS[preset](radius)
+        receivers = ARRAY_PRESETS[preset](sec.get("radius_m"))
     else:
         val = sec.raw("receivers_m")
         try:
-            receivers = np.array(val, dtype=float)
-        except (TypeError, ValueError):
+            receivers = None if _has_bool(val) or val is None else np.array(val, dtype=float)
+        except (TypeError, ValueError, OverflowError):
             receivers = None
-        if receivers is None or receivers.ndim != 2 or receivers.shape[1] != 3:
-            raise ScenarioError(f"{sec.field('receivers_m')}: give array.preset (one of "
-                                f"{', '.join(sorted(ARRAY_PRESETS))}) or a list of [x, y, z] "
-                                "receiver positions in metres")
+        if receivers is None or receivers.ndim != 2 or receivers.shape[1] != 3 or \
+                receivers.shape[0] > 1000:
+            raise ScenarioError(f"array.receivers_m: give array.preset (one of "
+                                f"{', '.join(sorted(ARRAY_PRESETS))}) or a list of 4 to 1000 "
+                                "[x, y, z] receiver positions in metres")
+        for x in receivers.ravel():
+            _number_of("array.receivers_m", float(x))
     try:
         return ReceiverArray(
-            receivers_m=receivers,
-            mount_m=sec.vector("mount_position_m", 3, default=[0.0, 0.0, 0.0]),
-            sound_speed_mps=sec.number("sound_speed_mps", default=1500.0, low=0.0,
-                                       low_open=True),
-            measurement_model=sec.choice("measurement_model", tuple(MEASUREMENT_MODELS),
-                                         default="plane-wave"),
-        )
+            receivers_m=receivers, mount_m=sec.get("mount_position_m"),
+            sound_speed_mps=sec.get("sound_speed_mps"),
+            measurement_model=sec.get("measurement_model"))
     except ParameterError as exc:
         raise ScenarioError(str(exc)) from None
+
+
+def _read_text(path, label):
+    """A scenario file's text: UTF-8 TOML, or a one-line error."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"{label}: cannot read the file ({exc.strerror})") from None
+    if len(raw) > 50_000_000:
+        raise ScenarioError(f"{label}: {len(raw)} bytes is too large for a scenario file")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{label}: not a UTF-8 text file (byte {exc.start}); scenario "
+                            "files are TOML in UTF-8") from None
 
 
 def load_scenario(source, name=None):
@@ -564,28 +903,48 @@ def load_scenario(source, name=None):
             if not path.is_file():
                 raise ScenarioError(f"{source}: no such scenario file or preset (presets: "
                                     f"{', '.join(scenario_presets())})")
-            text = path.read_text()
+            text = _read_text(path, str(source))
             name = name or path.stem
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ScenarioError(f"{source}: TOML syntax error: {exc}") from None
-    return _build(data, name)
+    with np.errstate(all="raise"):  # no NumPy RuntimeWarning reaches the user
+        try:
+            return _build(data, name)
+        except FloatingPointError as exc:
+            raise ScenarioError(f"a value is out of the range the model can compute with "
+                                f"({exc}); check the magnitudes of the numbers given") from None
 
 
-_TOP_KEYS = ("name", "description", "vehicle", "array", "target", "initial", "current",
-             "controller", "observer", "simulation", "sensors", "usbl", "actuators",
-             "uncertainty", "random")
+def _check_modes(data, mode):
+    """A key that the chosen mode does not use is refused, never ignored (unless it holds
+    its default, which changes nothing)."""
+    for f in FIELDS:
+        if mode in f.modes or "." not in f.key:
+            continue
+        sec, key = f.key.split(".", 1)
+        if isinstance(data.get(sec), dict) and key in data[sec] and not (
+                f.default is not None and data[sec][key] == f.default):
+            if f.key == "simulation.control_period_s" and data[sec][key] == data[sec].get(
+                    "dt_s", FIELD["simulation.dt_s"].default):
+                continue  # the continuous loop's control period is dt: nothing ignored
+            raise ScenarioError(f"{f.key}: used only in simulation.mode = \"{f.modes[0]}\" "
+                                f"(this scenario is \"{mode}\"); remove it or change the mode")
 
 
 def _build(data, default_name):
-    unknown = sorted(set(data) - set(_TOP_KEYS))
+    unknown = sorted(set(data) - {"name", "description", *SECTIONS})
     if unknown:
-        raise ScenarioError(f"{unknown[0]}: unknown key at top level; allowed: "
-                            f"{', '.join(_TOP_KEYS)}")
+        raise ScenarioError(f"{unknown[0]}: unknown key at top level; allowed: name, "
+                            f"description, {', '.join(SECTIONS)}")
     top = _Section(data, "")
-    name = top.text("name", default_name or "scenario")
-    description = top.text("description", "")
+    name = top.get("name") or default_name or "scenario"
+    description = top.get("description")
+
+    sim = top.sub("simulation")
+    mode = sim.get("mode")
+    _check_modes(data, mode)
 
     vs = top.sub("vehicle")
     vehicle = _read_vehicle(vs)
@@ -595,38 +954,47 @@ def _build(data, default_name):
     array_sec.finish()
 
     tg = top.sub("target")
-    target = tg.vector("position_ned_m", 3)
+    target = tg.get("position_ned_m")
     tg.finish()
 
     ini = top.sub("initial")
-    p0 = ini.vector("position_ned_m", 3)
-    euler0 = np.deg2rad(ini.vector("euler_deg", 3, default=[0.0, 0.0, 0.0]))
-    v0 = ini.vector("velocity_body_mps", 3, default=[0.0, 0.0, 0.0])
-    w0 = ini.vector("angular_velocity_body_radps", 3, default=[0.0, 0.0, 0.0])
+    p0 = ini.get("position_ned_m")
+    euler0 = np.deg2rad(ini.get("euler_deg"))
+    v0 = ini.get("velocity_body_mps")
+    w0 = ini.get("angular_velocity_body_radps")
     d20 = ini.raw("free_direction_body", "level")
-    if d20 not in ("level", "minimal-rotation"):
-        if isinstance(d20, str):
+    if isinstance(d20, str):
+        if d20 not in ("level", "minimal-rotation"):
             raise ScenarioError(f"initial.free_direction_body: must be \"level\", "
                                 f"\"minimal-rotation\" or a vector [x, y, z], got {d20!r}")
-        d20 = ini.vector("free_direction_body", 3)
+    else:
+        d20 = _Section._array(dataclasses.replace(FIELD["initial.free_direction_body"],
+                                                  kind="vector", n=3), d20)
         if np.linalg.norm(d20) == 0.0:
             raise ScenarioError("initial.free_direction_body: must be a nonzero vector")
     ini.finish()
-    if np.linalg.norm(target - p0) == 0.0:
-        raise ScenarioError("initial.position_ned_m: must differ from target.position_ned_m")
+
+    dt = sim.get("dt_s")
+    control_period = sim.get("control_period_s") if sim.has("control_period_s") else dt
+    ratio = control_period / dt
+    if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+        raise ScenarioError(f"simulation.control_period_s: must be a whole multiple (>= 1) of "
+                            f"simulation.dt_s = {dt:g} s, got {control_period:g} s")
+    t_max = sim.get("t_max_s")
+    log_every = sim.get("log_every")
 
     cur = top.sub("current")
-    current = _read_current(cur)
+    current = _read_current(cur, t_max)
     cur.finish()
     current_ned = current.mean_ned
 
     ctl = top.sub("controller")
-    Vd = ctl.number("desired_speed_mps", low=0.0, low_open=True)
-    k1 = ctl.number("k1", low=0.0, low_open=True)
-    K2 = _positive_definite("controller.K2", ctl.matrix3("K2"))
-    K3 = _positive_definite("controller.K3", ctl.matrix3("K3"), symmetric=False)
-    current_mode = ctl.choice("current", ("none", "known", "observer"), default="none")
-    current_limit = ctl.number("current_limit", default=0.9, low=0.0, low_open=True, high=0.999)
+    Vd = ctl.get("desired_speed_mps")
+    k1 = ctl.get("k1")
+    K2 = _positive_definite("controller.K2", ctl.get("K2"))
+    K3 = _positive_definite("controller.K3", ctl.get("K3"), symmetric=False)
+    current_mode = ctl.get("current")
+    current_limit = ctl.get("current_limit")
     ctl.finish()
     gains = Gains(k1=k1, K2=K2, K3=K3, desired_speed=Vd, current_limit=current_limit)
 
@@ -641,38 +1009,28 @@ def _build(data, default_name):
             f"controller.desired_speed_mps = {Vd:g} m/s (V_d > V_c, Appendix G)")
 
     obs = top.sub("observer")
-    k_obs = obs.number("k_obs", default=10.0, low=0.0, low_open=True)
-    vc_hat0 = obs.vector("initial_current_body_mps", 3, default=[0.0, 0.0, 0.0])
+    k_obs = obs.get("k_obs")
+    vc_hat0 = obs.get("initial_current_body_mps")
     obs.finish()
 
-    sim = top.sub("simulation")
-    mode = sim.choice("mode", ("continuous", "sampled"), default="continuous")
-    dt = sim.number("dt_s", default=0.01, low=0.0, low_open=True, high=1.0)
-    control_period = sim.number("control_period_s", default=dt, low=0.0, low_open=True)
-    ratio = control_period / dt
-    if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
-        raise ScenarioError(f"simulation.control_period_s: must be a whole multiple (>= 1) of "
-                            f"simulation.dt_s = {dt:g} s, got {control_period:g} s")
-    t_max = sim.number("t_max_s", default=2000.0, low=0.0, low_open=True)
-    log_every = sim.number("log_every", default=10, low=1, integer=True)
-    with_current = speed_c > 0.0 or current.model != "constant" or current_mode != "none"
+    rnd = top.sub("random")
+    random_spec = _read_random(rnd, Vd, current)
+    drawn_current = any(k in random_spec for k in ("current_speed_mps", "current_direction_deg"))
+    with_current = (speed_c > 0.0 or current.model != "constant" or current_mode != "none"
+                    or drawn_current)
     r_min = vehicle.r_min(Vd, with_current=with_current)
     condition = "(23)" if with_current else "(14)"
     stop_raw = sim.raw("stop_radius_m", "r_min")
     if stop_raw == "r_min":
         stop_radius = r_min
     elif isinstance(stop_raw, (int, float)) and not isinstance(stop_raw, bool):
-        stop_radius = sim.number("stop_radius_m", low=0.0, low_open=True)
+        stop_radius = _number_of("simulation.stop_radius_m", stop_raw)
     else:
         raise ScenarioError(f"simulation.stop_radius_m: must be \"r_min\" or a number of metres, "
-                            f"got {stop_raw!r}")
-    allow_inside = sim.boolean("allow_inside_r_min", default=False)
+                            f"got {_short_repr(stop_raw)}")
+    allow_inside = sim.get("allow_inside_r_min")
     sim.finish()
     realism = _read_realism(top, control_period)
-    if mode == "continuous" and realism.needs_sampled:
-        raise ScenarioError(f"{realism.needs_sampled[0]}: sensor noise and the acoustic link "
-                            "need simulation.mode = \"sampled\" (the continuous mode is the "
-                            "paper's ideal, noise-free loop)")
     if realism.saturation and not (np.isfinite(vehicle.max_force_N)
                                    and np.all(np.isfinite(vehicle.max_torque_Nm))):
         raise ScenarioError("actuators.saturation: the vehicle has no finite max_force_N / "
@@ -682,13 +1040,9 @@ def _build(data, default_name):
             f"simulation.stop_radius_m: {stop_radius:g} m is inside R_min = {r_min:.6g} m of "
             f"condition {condition} for this vehicle and V_d, where the theorems do not hold; "
             "use a larger radius, or set simulation.allow_inside_r_min = true to accept it")
-    rnd = top.sub("random")
-    random_spec = _read_random(rnd, Vd, current)
-    for key in ("description",):
-        top.used.add(key)
     top.finish()
 
-    return Scenario(
+    sc = Scenario(
         name=name, description=description, vehicle=vehicle, law_vehicle=vehicle, array=array,
         gains=gains, target_ned=target, position0_ned=p0, euler0=euler0, velocity0_body=v0,
         rate0_body=w0, free_direction0=d20, current_ned=current_ned, current=current,
@@ -697,3 +1051,7 @@ def _build(data, default_name):
         control_period=control_period, t_max=t_max, stop_radius=stop_radius, r_min=r_min,
         log_every=log_every, realism=realism, random=random_spec, source=data,
     )
+    from .checks import check_scenario  # the load-time checks of the whole scenario
+
+    check_scenario(sc)
+    return sc
