@@ -96,7 +96,7 @@ def test_files_of_a_campaign(small_campaign, tmp_path):
     agg = json.loads((tmp_path / "campaign.json").read_text())
     assert agg["runs_done"] == 6 and agg["runs_planned"] == 6
     k = sum(r["reached"] for r in small_campaign.rows)
-    assert agg["reached"] == k
+    assert agg["arrived"] == k == agg["status_counts"]["arrived"]
     lo, hi = agg["success_rate_ci95"]
     assert lo <= k / 6 <= hi
     t = [r["path_length_m"] for r in small_campaign.rows]
@@ -151,7 +151,7 @@ def test_ctrl_c_on_the_command_line(tmp_path):
     while time.time() < deadline:
         chunk = os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
         buf += chunk
-        done = [int(n) for n in re.findall(r"reached \d+/(\d+)", buf)]
+        done = [int(n) for n in re.findall(r"arrived \d+/(\d+)", buf)]
         if done and max(done) >= 3:
             break
         if proc.poll() is not None:
@@ -236,7 +236,7 @@ def test_dask_campaign_from_the_command_line(dask_cluster, tmp_path, small_campa
                  dask_cluster.scheduler_address, "--out", str(tmp_path / "d"), "--no-plots",
                  "--no-progress"])
     assert code == 0
-    rows = read_csv_table(tmp_path / "d" / "campaign.csv")
+    rows = sorted(read_csv_table(tmp_path / "d" / "campaign.csv"), key=lambda r: r["run"])
     assert [r["path_length_m"] for r in rows] == [r["path_length_m"] for r in small_campaign.rows]
 
 

@@ -175,7 +175,11 @@ def test_bad_initial_estimate_is_guarded_and_run_stays_finite():
     sc = variant("paper-2", current_estimate0_body=np.array([3.0, 0.0, 0.0]))
     traj = simulate(sc)
     assert traj.reached and np.all(np.isfinite(traj.data))
-    assert np.linalg.norm(traj.columns("vc_hat_n", "vc_hat_e", "vc_hat_d")[0]) == pytest.approx(3.0)
+    # the log carries the current the law used: the estimate scaled back onto 0.9 V_d
+    used = traj.columns("vc_hat_n", "vc_hat_e", "vc_hat_d")
+    assert np.linalg.norm(used[0]) == pytest.approx(0.9 * 2.0)
+    assert traj["guarded"][0] == 1.0 and traj["guarded"][-1] == 0.0
+    assert np.all(np.linalg.norm(used, axis=1) <= 0.9 * 2.0 + 1e-12)
 
 
 def test_gauss_markov_current_is_seeded_and_has_its_statistics():

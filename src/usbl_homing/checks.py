@@ -109,22 +109,27 @@ def check_geometry(sc):
                       f"its thin axis{extra}", GeometryWarning, stacklevel=4)
 
 
-def check_start(sc, start):
-    """A start that leaves nothing to do, or a stop radius (or R_min) that swallows it."""
+def check_start(sc, start, drawn=False):
+    """A start that leaves nothing to do, or a stop radius (or R_min) that swallows it.
+    ``drawn``: the start (or target) came from the [random] table."""
     from .scenario import ScenarioError
 
+    if drawn and start <= max(sc.stop_radius, sc.r_min):
+        raise ScenarioError(
+            f"random: the drawn start is {start:.6g} m from the target, not outside the stop "
+            f"radius {sc.stop_radius:.6g} m (R_min {sc.r_min:.6g} m); draw starts farther away")
     if start == 0.0:
         raise ScenarioError("initial.position_ned_m: must differ from target.position_ned_m")
-    if sc.stop_radius >= start:
-        raise ScenarioError(
-            f"simulation.stop_radius_m: {sc.stop_radius:.6g} m is not smaller than the start "
-            f"range {start:.6g} m (the vehicle would stop at t = 0); use a smaller radius or "
-            "start farther away")
     if sc.r_min >= start:
         raise ScenarioError(
             f"vehicle.linear_damping: R_min = {sc.r_min:.6g} m (condition (14)/(23): 2 m_u V_d / "
             f"min(Y_v, Z_w) with a current) is not smaller than the start range {start:.6g} m; "
             "the theorems hold nowhere on the way; check Y_v, Z_w and m_u")
+    if sc.stop_radius >= start:
+        raise ScenarioError(
+            f"simulation.stop_radius_m: {sc.stop_radius:.6g} m is not smaller than the start "
+            f"range {start:.6g} m (the vehicle would stop at t = 0); use a smaller radius or "
+            "start farther away")
 
 
 def steady_vertical_speed(vehicle):

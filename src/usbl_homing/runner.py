@@ -14,7 +14,8 @@ from .rotations import matTvec, quat_normalize, rotmat_from_euler_zyx, rotmat_to
 from .simulation import (BELIEVED_INSIDE, C_STATUS, C_STEP, COLUMNS, CURRENT_MODES, MODES,
                          N_STATE, NOT_FINITE, RUNNING, TIME_OUT, LoopConfig, advance,
                          new_run_state, write_row)
-from .scenario import CurrentWarning, ScenarioError
+from .checks import check_start
+from .scenario import POLAR_START, CurrentWarning, ScenarioError
 from .sensors import (M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED, M_PATH,
                       M_PEAK, M_DROPPED, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
                       M_T_REACH, M_USED, SensorConfig, direction_covariance)
@@ -170,7 +171,8 @@ class Trajectory:
     @property
     def true_range(self):
         """|target - p| at the end (m): the truth, which the vehicle does not see."""
-        return float(np.linalg.norm(self.target_ned - self.final_state[0:3]))
+        with np.errstate(all="ignore"):  # a diverged state gives inf or nan, reported as null
+            return float(np.linalg.norm(self.target_ned - self.final_state[0:3]))
 
     @property
     def status_name(self):
@@ -283,15 +285,36 @@ def draw_random(sc, rng):
         ch["rate0_body"] = drawn["initial_angular_velocity_body_radps"]
     if "target_position_ned_m" in drawn:
         ch["target_ned"] = drawn["target_position_ned_m"]
+    if any(k in drawn for k in POLAR_START):
+        ch["position0_ned"] = polar_start(ch.get("target_ned", sc.target_ned),
+                                          sc.position0_ned, drawn)
     if "current_speed_mps" in drawn or "current_direction_deg" in drawn:
         vc = sc.current.mean_ned
         speed = drawn.get("current_speed_mps", [np.hypot(vc[0], vc[1])])[0]
         az = np.deg2rad(drawn.get("current_direction_deg",
                                   [np.rad2deg(np.arctan2(vc[1], vc[0]))])[0])
-        vc = np.array([speed * np.cos(az), speed * np.sin(az), 0.0])
+        # the horizontal current is drawn; its vertical component is kept (documented)
+        vc = np.array([speed * np.cos(az), speed * np.sin(az), vc[2]])
         ch["current_ned"] = vc
         ch["current"] = dataclasses.replace(sc.current, mean_ned=vc)
-    return dataclasses.replace(sc, **ch), drawn
+    out = dataclasses.replace(sc, **ch)
+    check_start(out, float(np.linalg.norm(out.target_ned - out.position0_ned)), drawn=True)
+    return out, drawn
+
+
+def polar_start(target, position0, drawn):
+    """initial = target + r [cos e cos b, cos e sin b, -sin e] (NED): range r, bearing b from
+    the target (clockwise from north), elevation e above it; what is not drawn is taken from
+    the scenario's own start."""
+    rel = np.asarray(position0, float) - np.asarray(target, float)
+    r0 = np.linalg.norm(rel)
+    b0 = np.rad2deg(np.arctan2(rel[1], rel[0]))
+    e0 = np.rad2deg(np.arcsin(np.clip(-rel[2] / r0, -1.0, 1.0))) if r0 > 0 else 0.0
+    r = drawn.get("start_range_m", [r0])[0]
+    b = np.deg2rad(drawn.get("start_bearing_deg", [b0])[0])
+    e = np.deg2rad(drawn.get("start_elevation_deg", [e0])[0])
+    return np.asarray(target, float) + r * np.array([np.cos(e) * np.cos(b),
+                                                     np.cos(e) * np.sin(b), -np.sin(e)])
 
 
 class _SigintFlag:
@@ -363,7 +386,7 @@ def simulate(sc, seed=0, log_every=None, interruptible=False, stop=None):
             # aim the next slice at SLICE_WALL_S, growing at most 8x at a time
             slice_steps = int(min(8 * slice_steps, max(FIRST_SLICE_STEPS,
                                   slice_steps * SLICE_WALL_S / max(took, 1e-6))))
-    if st.counters[C_STATUS] == RUNNING and chunks:  # interrupted: log the last instant too
+    if st.counters[C_STATUS] == RUNNING:  # interrupted: log the last instant too
         log = np.empty((1, len(COLUMNS)))
         write_row(log, 0, int(st.counters[C_STEP]) * cfg.dt, st, cfg.target,
                   cfg.current_table, cfg.current_mode)

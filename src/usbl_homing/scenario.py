@@ -917,7 +917,7 @@ def load_scenario(source, name=None):
                                 f"({exc}); check the magnitudes of the numbers given") from None
 
 
-def _check_modes(data, mode):
+def _check_modes(data, mode, dt):
     """A key that the chosen mode does not use is refused, never ignored (unless it holds
     its default, which changes nothing)."""
     for f in FIELDS:
@@ -926,8 +926,7 @@ def _check_modes(data, mode):
         sec, key = f.key.split(".", 1)
         if isinstance(data.get(sec), dict) and key in data[sec] and not (
                 f.default is not None and data[sec][key] == f.default):
-            if f.key == "simulation.control_period_s" and data[sec][key] == data[sec].get(
-                    "dt_s", FIELD["simulation.dt_s"].default):
+            if f.key == "simulation.control_period_s" and data[sec][key] == dt:
                 continue  # the continuous loop's control period is dt: nothing ignored
             raise ScenarioError(f"{f.key}: used only in simulation.mode = \"{f.modes[0]}\" "
                                 f"(this scenario is \"{mode}\"); remove it or change the mode")
@@ -944,7 +943,8 @@ def _build(data, default_name):
 
     sim = top.sub("simulation")
     mode = sim.get("mode")
-    _check_modes(data, mode)
+    dt = sim.get("dt_s")
+    _check_modes(data, mode, dt)
 
     vs = top.sub("vehicle")
     vehicle = _read_vehicle(vs)
@@ -974,7 +974,6 @@ def _build(data, default_name):
             raise ScenarioError("initial.free_direction_body: must be a nonzero vector")
     ini.finish()
 
-    dt = sim.get("dt_s")
     control_period = sim.get("control_period_s") if sim.has("control_period_s") else dt
     ratio = control_period / dt
     if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
