@@ -90,6 +90,7 @@ def loop_config(sc, rng=None, current_table=None, vehicle=None):
         usbl_true=true_array(sc).arrays(), sensors=sensor_config(sc), mode=MODES[sc.mode],
         dt=float(sc.dt), control_steps=int(sc.control_steps), n_steps=n_steps,
         stop_radius=float(sc.stop_radius), log_every=int(sc.log_every),
+        stop_confirmations=int(sc.stop_confirmations),
     )
 
 

@@ -194,6 +194,9 @@ FIELDS = [
        doc="accept a stop radius inside R_min, where the theorems do not hold"),
     _F("simulation.log_every", "integer", 10, low=1, high=1e9,
        doc="plant steps per logged row"),
+    _F("simulation.stop_confirmations", "integer", 1, low=1, high=1e6,
+       doc="the vehicle stops when its range (fix or prediction) has been inside the stop "
+           "radius at this many consecutive control instants"),
     # sensors (sampled mode)
     _F("sensors.dvl_sigma_mps", "number", 0.0, low=0.0, high=10.0, unit="m/s", modes=SAMPLED,
        doc="DVL noise, each axis"),
@@ -768,6 +771,7 @@ class Scenario:
     realism: Realism
     random: dict  # name -> Distribution, what each run of a campaign draws
     source: dict  # the parsed TOML, as the user wrote it
+    stop_confirmations: int = 1  # consecutive control instants inside before stopping
 
     @property
     def control_steps(self):
@@ -1028,6 +1032,7 @@ def _build(data, default_name):
         raise ScenarioError(f"simulation.stop_radius_m: must be \"r_min\" or a number of metres, "
                             f"got {_short_repr(stop_raw)}")
     allow_inside = sim.get("allow_inside_r_min")
+    stop_confirmations = sim.get("stop_confirmations")
     sim.finish()
     realism = _read_realism(top, control_period)
     if realism.saturation and not (np.isfinite(vehicle.max_force_N)
@@ -1049,6 +1054,7 @@ def _build(data, default_name):
         k_obs=k_obs, current_estimate0_body=vc_hat0, mode=mode, dt=dt,
         control_period=control_period, t_max=t_max, stop_radius=stop_radius, r_min=r_min,
         log_every=log_every, realism=realism, random=random_spec, source=data,
+        stop_confirmations=stop_confirmations,
     )
     from .checks import check_scenario  # the load-time checks of the whole scenario
 

@@ -51,8 +51,9 @@ NOT_FINITE = 2  # the state became non-finite
 # Per-run scalars kept between slices of a run (``RunState.aux``).
 A_V2, A_RHO, A_PATH, A_E, A_FRESH, A_GUARDED, A_VC_USED = 0, 1, 2, 3, 6, 7, 8
 N_AUX = 11
-# Counters (``RunState.counters``, int64): plant steps taken, status.
-C_STEP, C_STATUS = 0, 1
+# Counters (``RunState.counters``, int64): plant steps taken, status, consecutive control
+# instants with the belief inside the stop radius.
+C_STEP, C_STATUS, C_INSIDE = 0, 1, 2
 
 # Closed-loop state: plant (13), d2 (3), observer ê (3), v̂_c (3).
 N_STATE = N_PLANT + 9
@@ -79,13 +80,13 @@ RunState = namedtuple("RunState", [
     "tau",  # the command being held (4)
     "z",  # error variables at the last evaluation (8)
     "aux",  # N_AUX scalars: V2, rho, path, e used (3), fresh, guarded, current used (3)
-    "counters",  # int64: step, status
+    "counters",  # int64: step, status, instants inside
 ])
 
 LoopConfig = namedtuple("LoopConfig", [
     "target", "current_table", "current_mode", "k_obs", "gains", "veh_plant", "veh_law", "usbl",
     "usbl_true", "sensors", "mode", "dt", "control_steps", "n_steps", "stop_radius",
-    "log_every",
+    "log_every", "stop_confirmations",
 ])
 
 
@@ -397,15 +398,20 @@ def current_into(t, table, out):
 
 
 @njit
-def termination(step, t, X, rho, V2, stop_radius, n_steps, metrics):
+def termination(step, t, X, rho, V2, cfg, counters, metrics):
     """After the law has run at ``step``: (done, status). The stop rule is the vehicle's:
-    its measured or predicted range ``rho``; the verdict on the truth comes later."""
+    its measured or predicted range ``rho`` inside the stop radius at ``stop_confirmations``
+    consecutive evaluations; the verdict on the truth comes later."""
     if not all_finite(X) or not np.isfinite(V2):
         return True, NOT_FINITE
-    if rho < stop_radius:
-        metrics[M_T_REACH] = t
-        return True, BELIEVED_INSIDE
-    return step >= n_steps, TIME_OUT
+    if rho < cfg.stop_radius:
+        counters[C_INSIDE] += 1
+        if counters[C_INSIDE] >= cfg.stop_confirmations:
+            metrics[M_T_REACH] = t
+            return True, BELIEVED_INSIDE
+    else:
+        counters[C_INSIDE] = 0
+    return step >= cfg.n_steps, TIME_OUT
 
 
 @njit
@@ -427,7 +433,7 @@ def new_run_state(X0, q_ref0):
     metrics[M_T_REACH] = -1.0  # not reached
     aux = np.zeros(N_AUX)
     aux[A_RHO] = np.inf
-    counters = np.zeros(2, dtype=np.int64)
+    counters = np.zeros(3, dtype=np.int64)
     counters[C_STATUS] = RUNNING
     return RunState(X=np.array(X0, dtype=float), q_ref=np.array(q_ref0, dtype=float),
                     metrics=metrics, link=np.zeros(N_LINK), tau=np.zeros(4), z=np.zeros(8),
@@ -443,7 +449,7 @@ def advance_continuous(st, cfg, log, step_end):
     row = 0
     step = st.counters[C_STEP]
     p_old = np.empty(3)
-    stop_radius, n_steps, log_every = cfg.stop_radius, cfg.n_steps, cfg.log_every
+    log_every = cfg.log_every
     while True:
         t = step * cfg.dt
         k1, tau, q, z, V2, rho, e, guarded, v_c, vc_dot = evaluate(t, X, q_ref, cfg)
@@ -453,7 +459,7 @@ def advance_continuous(st, cfg, log, step_end):
         st.aux[A_V2] = V2
         st.aux[A_RHO] = rho
         keep_belief(st.aux, e, True, guarded, v_c, vc_dot, cfg)
-        done, status = termination(step, t, X, rho, V2, stop_radius, n_steps, metrics)
+        done, status = termination(step, t, X, rho, V2, cfg, st.counters, metrics)
         if (step % log_every == 0 or done) and row < log.shape[0]:
             write_row(log, row, t, st, cfg.target, cfg.current_table, cfg.current_mode)
             row += 1
@@ -483,7 +489,7 @@ def advance_sampled(st, cfg, log, rng, step_end):
     x = X[0:13]  # a view: the plant part of X, stepped in place
     ping_steps = cfg.sensors.ping_steps if cfg.sensors.ping_steps > 0 else cfg.control_steps
     control_steps, dt, table, veh = cfg.control_steps, cfg.dt, cfg.current_table, cfg.veh_plant
-    stop_radius, n_steps, log_every = cfg.stop_radius, cfg.n_steps, cfg.log_every
+    n_steps, log_every = cfg.n_steps, cfg.log_every
     target, sensors, usbl, usbl_true = cfg.target, cfg.sensors, cfg.usbl, cfg.usbl_true
     path = aux[A_PATH]
     constant_current = table.shape[0] == 1
@@ -505,7 +511,7 @@ def advance_sampled(st, cfg, log, rng, step_end):
             aux[A_V2] = V2
             aux[A_RHO] = rho
             # the state only matters to the law at its instants: check it there
-            done, status = termination(step, t, X, rho, V2, stop_radius, n_steps, metrics)
+            done, status = termination(step, t, X, rho, V2, cfg, st.counters, metrics)
             for i in range(4):
                 a = abs(tau[i])
                 if a > metrics[M_PEAK + i]:
