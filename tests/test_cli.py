@@ -123,7 +123,7 @@ def test_missing_file_and_unknown_preset(tmp_path, capsys):
     assert main(["run", str(tmp_path / "nope.toml"), "--out", str(tmp_path)]) == 2
     assert "no such scenario file" in capsys.readouterr().err
     assert main(["show", "paper-9"]) == 2
-    assert "unknown scenario preset" in capsys.readouterr().err
+    assert "unknown preset" in capsys.readouterr().err
 
 
 def test_every_preset_loads():

@@ -3,7 +3,8 @@
 import argparse
 import sys
 
-from .scenario import ScenarioError, load_scenario, preset_text, scenario_presets
+from .scenario import (ScenarioError, load_scenario, preset_text, scenario_presets,
+                       vehicle_presets, vehicle_text)
 
 
 def _parser():
@@ -11,9 +12,14 @@ def _parser():
         prog="usbl-homing",
         description="Sensor-based USBL homing of an underactuated AUV (Batista, Silvestre and "
                     "Oliveira, IEEE T-RO 2009).")
+    p.add_argument("--version", action="version", version=f"usbl-homing {_version()}")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="print nothing but errors (no result line, no progress bar)")
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("scenarios", help="list the scenario presets")
-    show = sub.add_parser("show", help="print a preset's TOML, to copy and edit")
+    sub.add_parser("vehicles", help="list the vehicle presets (size, mass, source)")
+    show = sub.add_parser("show", help="print a scenario or vehicle preset's TOML, to copy "
+                                       "and edit")
     show.add_argument("name")
     run = sub.add_parser("run", help="run a preset or a scenario file")
     run.add_argument("scenario", help="a preset name (see 'scenarios') or a path to a .toml file")
@@ -75,6 +81,40 @@ _positive = _whole_number(1)
 _nonnegative = _seed = _whole_number(0)
 
 
+def _version():
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("usbl-homing")
+    except PackageNotFoundError:  # run from a source tree
+        return "unknown (not installed)"
+
+
+def _cmd_vehicles():
+    import tomllib
+
+    for name in vehicle_presets():
+        data = tomllib.loads(vehicle_text(name))
+        size = f"{data.get('length_m', float('nan')):g} m, {data.get('mass_kg', float('nan')):g} kg"
+        cite = data.get("source", {}).get("citation", "")
+        print(f"{name:12s} {size:18s} {data.get('description', '')}")
+        print(f"{'':12s} source: {cite.split(';')[0][:110]}")
+
+
+def _cmd_show(name):
+    if name in scenario_presets():
+        sys.stdout.write(preset_text(name))
+    elif name in vehicle_presets():
+        sys.stdout.write(f"# Vehicle preset {name!r}. To use your own numbers: save this as a file, "
+                         "edit it, and point\n# a scenario at it with [vehicle] file = "
+                         "\"this-file.toml\" (or keep preset = \"{name}\" and\n# override single "
+                         "keys in [vehicle]).\n".replace("{name}", name))
+        sys.stdout.write(vehicle_text(name))
+    else:
+        raise ScenarioError(f"{name}: unknown preset; scenarios: {', '.join(scenario_presets())}; "
+                            f"vehicles: {', '.join(vehicle_presets())}")
+
+
 def _cmd_scenarios():
     for name in scenario_presets():
         print(f"{name:24s} {load_scenario(name).description}")
@@ -88,7 +128,8 @@ def _cmd_run(args):
     check_out_dir(args.out)  # before the run, not after it
     traj = simulate(sc, seed=args.seed, interruptible=True)
     summary = write_run(args.out, traj, plots=not args.no_plots)
-    print(run_line(sc.name, summary) + f" -> {args.out}")
+    if not args.quiet:
+        print(run_line(sc.name, summary) + f" -> {args.out}")
     return traj.exit_code
 
 
@@ -116,7 +157,7 @@ def _cmd_campaign(args):
         res = run_campaign(args.scenario, args.runs, seed=args.seed, workers=args.workers,
                            scheduler=args.scheduler, sample=args.sample,
                            log_period=args.log_period, chunk_size=args.chunk_size,
-                           progress=not args.no_progress, out_dir=args.out,
+                           progress=not (args.no_progress or args.quiet), out_dir=args.out,
                            resume=args.resume)
     except CampaignStopped as exc:
         print(f"usbl-homing: campaign stopped: {exc} -> {args.out}", file=sys.stderr)
@@ -127,6 +168,8 @@ def _cmd_campaign(args):
     state = "interrupted, kept" if res.interrupted else "done"
     counts = ", ".join(f"{k} {v}" for k, v in agg["status_counts"].items() if v)
     rate = "n/a" if agg["success_rate"] is None else f"{agg['success_rate']:.3f}"
+    if args.quiet:
+        return 130 if res.interrupted else 0
     print(f"{agg['scenario']}: {state} {agg['runs_done']}/{agg['runs_planned']} runs: {counts}; "
           f"arrival rate {rate} (95 % CI {lo:.3f}-{hi:.3f}) in {res.wall_time_s:.1f} s "
           f"-> {args.out}")
@@ -140,7 +183,10 @@ def main(argv=None):
             _cmd_scenarios()
             return 0
         if args.command == "show":
-            sys.stdout.write(preset_text(args.name))
+            _cmd_show(args.name)
+            return 0
+        if args.command == "vehicles":
+            _cmd_vehicles()
             return 0
         if args.command == "run":
             return _cmd_run(args)

@@ -49,11 +49,31 @@ def preset_text(name):
     return (_package_dir("scenarios") / f"{name}.toml").read_text()
 
 
-def _vehicle_file(name):
+def vehicle_text(name):
+    """The TOML text of a vehicle preset."""
     if name not in vehicle_presets():
         raise ScenarioError(f"vehicle.preset: unknown vehicle {name!r}; allowed: "
                             f"{', '.join(vehicle_presets())}")
-    return tomllib.loads((_package_dir("vehicles") / f"{name}.toml").read_text())
+    return (_package_dir("vehicles") / f"{name}.toml").read_text()
+
+
+VEHICLE_FILE_TABLES = ("source", "model", "actuators")
+
+
+def _vehicle_file(name, path=None):
+    """A vehicle description: a preset by name, or a file of the same format (``path``):
+    top-level name, description, length_m, mass_kg (informational, shown by `usbl-homing
+    vehicles`), [source], [model] (the keys of [vehicle]), [actuators]."""
+    if path is None:
+        return tomllib.loads(vehicle_text(name))
+    label = f"vehicle.file: {path}"
+    if not Path(path).is_file():
+        raise ScenarioError(f"vehicle.file: no such file {str(path)!r}")
+    try:
+        data = tomllib.loads(_read_text(Path(path), label))
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{label}: TOML syntax error: {exc}") from None
+    return data
 
 
 # ---------------------------------------------------------------- the field table
@@ -95,6 +115,9 @@ FIELDS = [
     _F("description", "text", "", doc="one line shown by `usbl-homing scenarios`"),
     # vehicle: a preset and/or the parameters of model (2)
     _F("vehicle.preset", "special", None, doc="a vehicle preset (`usbl-homing vehicles`)"),
+    _F("vehicle.file", "special", None,
+       doc="a vehicle file in the presets' format (`usbl-homing show remus100` prints one), "
+           "relative to the scenario file"),
     _F("vehicle.mass_matrix_kg", "matrix3", low=0.0, high=1e9, unit="kg",
        doc="M of (2), added mass included (or give rigid_body_mass_kg and added_mass_kg)"),
     _F("vehicle.rigid_body_mass_kg", "matrix3", None, low=0.0, high=1e9, unit="kg",
@@ -790,45 +813,63 @@ class VehicleWarning(UserWarning):
     """A vehicle that runs but may not do what the user expects (e.g. W != B)."""
 
 
-def _read_vehicle(sec):
+def _read_vehicle(sec, base_dir):
     preset = sec.raw("preset")
+    vfile = sec.raw("file")
+    where = "vehicle"
     base = {}
     name = "custom"
     source = ""
-    if preset is not None:
-        if not isinstance(preset, str):
+    if preset is not None and vfile is not None:
+        raise ScenarioError("vehicle.file: give either vehicle.preset or vehicle.file, not both")
+    if vfile is not None and not isinstance(vfile, str):
+        raise ScenarioError(f"vehicle.file: must be a path (a string), got {_short_repr(vfile)}")
+    if preset is not None or vfile is not None:
+        if preset is not None and not isinstance(preset, str):
             raise ScenarioError(f"vehicle.preset: must be one of {', '.join(vehicle_presets())}, "
                                 f"got {_short_repr(preset)}")
-        data = _vehicle_file(preset)
+        path = None if vfile is None else (Path(base_dir) / vfile)
+        data = _vehicle_file(preset, path)
+        where = "vehicle.file" if vfile is not None else f"vehicle preset {preset!r}"
+        if not isinstance(data.get("model", {}), dict):
+            raise ScenarioError(f"{where}: [model] must be a table")
+        for key in data.get("model", {}):
+            if f"vehicle.{key}" not in FIELD or key in ("preset", "file", "ballast"):
+                raise ScenarioError(f"{where}: [model].{key} is not a vehicle key; allowed: "
+                                    f"{', '.join(_MODEL_KEYS + tuple(_SUMS))}")
         base.update(data.get("model", {}))
         base.update({k: v for k, v in data.get("actuators", {}).items() if k in _ACTUATOR_KEYS})
-        name = data.get("name", preset)
+        name = data.get("name", preset or Path(vfile).stem)
         source = data.get("source", {}).get("citation", "")
+    where = where if (preset is not None or vfile is not None) else "vehicle"
     merged = _Section(base, "vehicle")
-    for key in _MODEL_KEYS + _ACTUATOR_KEYS + tuple(_SUMS):
+    for key in _MODEL_KEYS + _ACTUATOR_KEYS:
         if sec.has(key):
             base[key] = sec.raw(key)
     sums = {}
     for whole, (rb, added) in _SUMS.items():
-        parts = [k for k in (rb, added) if sec.has(k)]
-        if parts and sec.has(whole):
-            raise ScenarioError(f"vehicle.{parts[0]}: give either vehicle.{whole} or "
-                                f"vehicle.{rb} and vehicle.{added}, not both")
-        if len(parts) == 1:
-            other = added if parts[0] == rb else rb
-            raise ScenarioError(f"vehicle.{other}: required with vehicle.{parts[0]} "
-                                f"({whole} = {rb} + {added})")
-        if parts:
-            sums[whole] = sec.get(rb) + sec.get(added)
-        elif whole not in base:
+        # the user's [vehicle] keys first, then the preset's (or file's) [model]
+        for layer, label in ((sec, "vehicle"), (merged, where)):
+            parts = [k for k in (rb, added) if layer.has(k)]
+            if parts and layer.has(whole) and layer is sec:
+                raise ScenarioError(f"vehicle.{parts[0]}: give either vehicle.{whole} or "
+                                    f"vehicle.{rb} and vehicle.{added}, not both")
+            if len(parts) == 1:
+                other = added if parts[0] == rb else rb
+                raise ScenarioError(f"vehicle.{other}: required with {parts[0]} in {label} "
+                                    f"({whole} = {rb} + {added})")
+            if parts:
+                sums[whole] = layer.get(rb) + layer.get(added)
+                break
+            if layer.has(whole):
+                sums[whole] = layer.get(whole)
+                break
+        if whole not in sums:
             raise ScenarioError(f"vehicle.{whole}: required (no vehicle.preset gives it; or give "
                                 f"vehicle.{rb} and vehicle.{added})")
     for key in _MODEL_KEYS:
         if key not in base:
             raise ScenarioError(f"vehicle.{key}: required (no vehicle.preset gives it)")
-    for key in ("mass_matrix_kg", "inertia_kgm2"):
-        if key not in sums:
-            sums[key] = merged.get(key)
     weight, buoyancy = merged.get("weight_N"), merged.get("buoyancy_N")
     ballast = sec.get("ballast")
     if ballast == "neutral":
@@ -894,7 +935,9 @@ def _read_text(path, label):
 
 
 def load_scenario(source, name=None):
-    """Load a scenario from a preset name, a path to a TOML file, or a parsed dict."""
+    """Load a scenario from a preset name, a path to a TOML file, or a parsed dict (a
+    ``vehicle.file`` is then relative to the working directory)."""
+    base_dir = "."
     if isinstance(source, dict):
         data = source
     else:
@@ -909,13 +952,14 @@ def load_scenario(source, name=None):
                                     f"{', '.join(scenario_presets())})")
             text = _read_text(path, str(source))
             name = name or path.stem
+            base_dir = path.parent
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ScenarioError(f"{source}: TOML syntax error: {exc}") from None
     with np.errstate(all="raise"):  # no NumPy RuntimeWarning reaches the user
         try:
-            return _build(data, name)
+            return _build(data, name, base_dir)
         except FloatingPointError as exc:
             raise ScenarioError(f"a value is out of the range the model can compute with "
                                 f"({exc}); check the magnitudes of the numbers given") from None
@@ -936,7 +980,7 @@ def _check_modes(data, mode, dt):
                                 f"(this scenario is \"{mode}\"); remove it or change the mode")
 
 
-def _build(data, default_name):
+def _build(data, default_name, base_dir="."):
     unknown = sorted(set(data) - {"name", "description", *SECTIONS})
     if unknown:
         raise ScenarioError(f"{unknown[0]}: unknown key at top level; allowed: name, "
@@ -951,7 +995,7 @@ def _build(data, default_name):
     _check_modes(data, mode, dt)
 
     vs = top.sub("vehicle")
-    vehicle = _read_vehicle(vs)
+    vehicle = _read_vehicle(vs, base_dir)
     vs.finish()
     array_sec = top.sub("array")
     array = _read_array(array_sec)
