@@ -346,18 +346,21 @@ def test_full_plant_runs_in_both_loops_and_logs_applied_forces():
 
 
 GOLDEN = json.loads((Path(__file__).parent / "data" / "golden_reduced.json").read_text())
+GOLDEN_COMMIT = GOLDEN.pop("_commit")
 
 
 @pytest.mark.parametrize("key", sorted(GOLDEN))
 def test_reduced_plant_is_bit_identical_to_the_golden_runs(key):
-    """Runs stored before the full plant existed (tests/data/make_golden_reduced.py): the
-    reduced plant's log (the columns of that time) and final state agree to the bit."""
+    """Runs stored from main without the full plant (commit GOLDEN_COMMIT, by
+    tests/data/make_golden_reduced.py): the reduced plant's log (the columns of that time),
+    final state and metrics agree to the bit."""
     ref = GOLDEN[key]
     name, seed = key.split("/")
     tr = simulate(load_scenario(name), seed=int(seed))
     n0 = len(ref["columns"])
     assert list(COLUMNS[:n0]) == ref["columns"]
     d = np.ascontiguousarray(tr.data[:, :n0])
-    assert tr.status == ref["status"] and d.shape[0] == ref["rows"]
+    assert (tr.end, tr.status_name, d.shape[0]) == (ref["end"], ref["status"], ref["rows"])
     assert [float(v).hex() for v in tr.final_state] == ref["final_state"]
+    assert [float(v).hex() for v in tr.metrics] == ref["metrics"]
     assert hashlib.sha256(d.tobytes()).hexdigest() == ref["sha256"]

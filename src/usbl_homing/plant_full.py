@@ -46,6 +46,8 @@ APPLIED_NAMES = ("tau_applied_u", "tau_applied_v", "tau_applied_w", "tau_applied
 # Columns appended at the end of simulation.COLUMNS.
 LOG_COLUMNS = APPLIED_NAMES + FIN_NAMES
 N_LOG = len(LOG_COLUMNS)
+# simulation.RunState.act: applied τ (6), fin angles (4), fin commands (4), logged applied τ (6)
+N_ACT = 20
 # Cross-flow strips of the midpoint rule (MSS npsauv.m uses 11 points L/10 apart).
 N_STRIPS = 20
 U_FLOOR = 1e-3  # m/s: the allocation divides by max(u², U_FLOOR²)
@@ -388,39 +390,40 @@ class PlantSpec:
     fin_max_rate: float = None  # rad/s
 
 
-def read_plant_section(plant, actuators, vehicle, mode, uncertainty, accelerometer):
+def read_plant_section(plant, actuators, vehicle, mode, realism, base_dir="."):
     """Read ``[plant] model`` and ``[actuators] model / fin_max_angle_deg /
-    fin_max_rate_degps`` from scenario sections (scenario._Section objects) and the vehicle
-    section (for ``vehicle.preset`` or a user's ``[vehicle.full]``). Returns a PlantSpec; raises
-    ValueError subclasses naming the field."""
-    from .scenario import ScenarioError
-    model = plant.choice("model", tuple(PLANT_MODELS), default="reduced")
+    fin_max_rate_degps`` (scenario sections, their Fields in scenario.FIELDS), with the
+    vehicle section for ``vehicle.preset``, ``vehicle.file`` or a user's ``[vehicle.full]``.
+    Returns a PlantSpec; raises ScenarioError naming the field."""
+    from pathlib import Path
+
+    from .scenario import ScenarioError, _vehicle_file
+    model = plant.get("model")
     plant.finish()
-    act = actuators.choice("model", tuple(ACTUATOR_MODELS), default="ideal")
-    max_angle = max_rate = None
-    if actuators.has("fin_max_angle_deg"):
-        max_angle = np.deg2rad(actuators.number("fin_max_angle_deg", low=0.0, low_open=True,
-                                                high=90.0))
-    if actuators.has("fin_max_rate_degps"):
-        max_rate = np.deg2rad(actuators.number("fin_max_rate_degps", low=0.0, low_open=True))
+    act = actuators.get("model")
+    max_angle, max_rate = (actuators.get(k) for k in ("fin_max_angle_deg",
+                                                        "fin_max_rate_degps"))
+    given = "actuators.fin_max_angle_deg" if max_angle is not None else (
+        "actuators.fin_max_rate_degps" if max_rate is not None else None)
+    max_angle = None if max_angle is None else float(np.deg2rad(max_angle))
+    max_rate = None if max_rate is None else float(np.deg2rad(max_rate))
+    if model == "reduced" and act != "ideal":
+        raise ScenarioError("actuators.model: \"fins\" needs plant.model = \"full\" (fins "
+                            "act through the full model's u² force terms)")
+    if act != "fins" and given:
+        raise ScenarioError(f"{given}: only with actuators.model = \"fins\"")
     if model == "reduced":
-        if act != "ideal":
-            raise ScenarioError("actuators.model: \"fins\" needs plant.model = \"full\" (fins "
-                                "act through the full model's u² force terms)")
-        if max_angle is not None or max_rate is not None:
-            raise ScenarioError("actuators.fin_max_angle_deg: only with actuators.model = "
-                                "\"fins\"")
+        if vehicle.has("full"):
+            raise ScenarioError("vehicle.full: used only with plant.model = \"full\"")
         return PlantSpec()
-    if act != "fins" and (max_angle is not None or max_rate is not None):
-        raise ScenarioError("actuators.fin_max_angle_deg: only with actuators.model = \"fins\"")
     if act == "fins" and mode != "sampled":
         raise ScenarioError("actuators.model: \"fins\" needs simulation.mode = \"sampled\" (fin "
                             "angles are rate-limited states updated between plant steps)")
-    if uncertainty:
-        raise ScenarioError("uncertainty.fraction: the ±fraction draws perturb the reduced "
+    if realism.uncertainty > 0 or realism.fixed_factors:
+        raise ScenarioError("uncertainty.fraction: the parameter draws perturb the reduced "
                             "plant only; with plant.model = \"full\" set it to 0 (the full "
                             "model is itself the departure from the law's nominal model)")
-    if accelerometer:
+    if realism.use_accel:
         raise ScenarioError("sensors.accelerometer: not available with plant.model = \"full\" "
                             "(the accelerometer is modelled from the reduced plant)")
     try:
@@ -428,6 +431,14 @@ def read_plant_section(plant, actuators, vehicle, mode, uncertainty, acceleromet
             full = full_model_from_table(vehicle.raw("full"), "vehicle.full")
         elif vehicle.has("preset"):
             full = preset_full_model(vehicle.raw("preset"))
+        elif vehicle.has("file"):
+            path = Path(base_dir) / vehicle.raw("file")
+            data = _vehicle_file(None, path)
+            if "full" not in data:
+                raise ScenarioError(f"vehicle.file: {path} has no [full] tables (needed by "
+                                    "plant.model = \"full\")")
+            full = full_model_from_table(data["full"], f"vehicle.file: {path}: full",
+                                         data.get("name", path.stem))
         else:
             raise ScenarioError("vehicle.full: required with plant.model = \"full\" (the "
                                 "preset's or your own coefficient tables)")
