@@ -52,3 +52,15 @@ def test_version_and_quiet(tmp_path):
                          text=True)
     assert res.returncode == 0 and res.stdout == "" and res.stderr == ""
     assert (tmp_path / "o" / "summary.json").exists()
+
+
+def test_paper_runs_every_simulation_of_the_paper(tmp_path, capsys):
+    code = main(["paper", "--out", str(tmp_path / "p")])
+    out = capsys.readouterr().out
+    import json
+    status = {n: json.loads((tmp_path / "p" / n / "summary.json").read_text())["status"]
+              for n in ("paper-1", "paper-2", "paper-3")}
+    assert status == {"paper-1": "arrived", "paper-2": "arrived", "paper-3": "stopped-short"}
+    assert code == 1  # the worst of the three: paper-3 stops short (docs/campaigns.md)
+    assert (tmp_path / "p" / "paper-2" / "observer.png").exists()
+    assert out.count("\n") == 3

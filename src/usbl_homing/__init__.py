@@ -1,1 +1,21 @@
-"""usbl-homing: sensor-based homing of underactuated AUVs with a USBL array."""
+"""usbl-homing: sensor-based homing of underactuated AUVs with a USBL array.
+
+The public API: ``load_scenario`` and ``simulate`` (a run, as a ``Trajectory``),
+``run_campaign`` (many seeded runs), and ``HomingController`` / ``Measurement`` /
+``CurrentObserver`` for a user's own loop. Imported lazily, so that ``import usbl_homing``
+stays cheap."""
+
+__all__ = ["load_scenario", "simulate", "Trajectory", "run_campaign", "HomingController",
+           "Measurement", "CurrentObserver", "ScenarioError"]
+
+_WHERE = {"load_scenario": "scenario", "ScenarioError": "scenario", "simulate": "runner",
+          "Trajectory": "runner", "run_campaign": "campaign", "HomingController": "controller",
+          "Measurement": "controller", "CurrentObserver": "controller"}
+
+
+def __getattr__(name):
+    if name in _WHERE:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    raise AttributeError(f"module 'usbl_homing' has no attribute {name!r}")

@@ -28,6 +28,9 @@ def _parser():
     run.add_argument("--seed", type=_seed, default=0,
                      help="seed of the run's random generator (noise, drawn parameters; "
                           "default 0)")
+    paper = sub.add_parser("paper", help="run every simulation of the paper (paper-1, -2, -3) "
+                                         "with its figures")
+    paper.add_argument("--out", required=True, help="output directory (one folder per run)")
     camp = sub.add_parser("campaign", help="Monte Carlo: many seeded runs of one scenario")
     camp.add_argument("scenario", help="a preset name or a path to a .toml file")
     camp.add_argument("--runs", type=_positive, required=True, help="number of runs")
@@ -133,6 +136,28 @@ def _cmd_run(args):
     return traj.exit_code
 
 
+PAPER = ("paper-1", "paper-2", "paper-3")
+
+
+def _cmd_paper(args):
+    """Each simulation of Section VI into OUT/<name>; the worst exit code."""
+    from pathlib import Path
+
+    from .output import check_out_dir
+
+    out = Path(args.out)
+    for name in PAPER:
+        check_out_dir(out / name)
+    codes = []
+    for name in PAPER:
+        sub = argparse.Namespace(scenario=name, out=str(out / name), no_plots=False, seed=0,
+                                 quiet=args.quiet)
+        codes.append(_cmd_run(sub))
+        if codes[-1] == 130:
+            break
+    return max(codes)
+
+
 def run_line(name, s):
     """One line: the verdict and the true final range first, then what the vehicle
     believed, then the bookkeeping."""
@@ -192,6 +217,8 @@ def main(argv=None):
             return _cmd_run(args)
         if args.command == "campaign":
             return _cmd_campaign(args)
+        if args.command == "paper":
+            return _cmd_paper(args)
     except ScenarioError as exc:
         print(f"usbl-homing: error: {exc}", file=sys.stderr)
         return 2
