@@ -134,6 +134,8 @@ class CampaignResult:
     wall_time_s: float = 0.0
     aggregates: dict = None
     logs: dict = field(default_factory=dict)  # run index -> decimated log (opt-in)
+    scenario: object = None  # the validated Scenario (for figures and the report)
+    source: dict = None  # the scenario as parsed TOML (shown in report.html)
 
 
 class _Progress:
@@ -184,7 +186,7 @@ def run_campaign(scenario, runs, seed=0, workers=None, scheduler=None, sample=20
     seeds = run_seeds(seed, runs)
     keep = set(range(min(sample, runs)))
     items = list(enumerate(seeds))
-    result = CampaignResult(rows=[])
+    result = CampaignResult(rows=[], scenario=sc, source=source)
     bar = _Progress(runs, progress)
     logs = {}
     start = time.perf_counter()
@@ -359,7 +361,8 @@ def _run_dask(source, items, keep, log_period, chunk_size, scheduler, client, ta
 # ---------------------------------------------------------------- files
 
 def write_campaign(out_dir, result, plots=True):
-    """campaign.csv, campaign.json, figures (and runs/run-K.csv when logs were kept)."""
+    """campaign.csv, campaign.json, figures, report.html (and runs/run-K.csv when logs were
+    kept)."""
     from .output import write_csv_table
 
     out = Path(out_dir)
@@ -373,9 +376,14 @@ def write_campaign(out_dir, result, plots=True):
         for k, data in sorted(result.logs.items()):
             np.savetxt(out / "runs" / f"run-{k}.csv", data, delimiter=",", fmt="%.17g",
                        header=",".join(COLUMNS), comments="")
+    figures = {}
     if plots and result.rows:
         from . import plots as plotting
 
         for name, fig in plotting.campaign_figures(result).items():
-            fig.savefig(out / f"{name}.png", dpi=110)
+            figures[name] = out / f"{name}.png"
+            fig.savefig(figures[name], dpi=110)
             plotting.close(fig)
+    from .report import write_campaign_report
+
+    write_campaign_report(out, result, figures)

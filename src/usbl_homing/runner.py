@@ -149,6 +149,7 @@ class Trajectory:
     seed: int = 0
     plant_vehicle: object = field(default=None, repr=False)
     drawn: dict = field(default_factory=dict, repr=False)  # what [random] drew for this run
+    input_limits: np.ndarray = field(default=None, repr=False)  # [N, N m x3] when saturating
 
     @property
     def reached(self):
@@ -253,7 +254,8 @@ def simulate(sc, seed=0, log_every=None):
                       steps=int(steps), wall_time_s=wall, stop_radius_m=sc.stop_radius,
                       r_min_m=sc.r_min, final_state=X, target_ned=np.array(sc.target_ned),
                       current_mode=sc.current_mode, metrics=metrics, seed=seed,
-                      plant_vehicle=veh, drawn=drawn)
+                      plant_vehicle=veh, drawn=drawn,
+                      input_limits=cfg.sensors.max_tau.copy() if sc.realism.saturation else None)
 
 
 __all__ = ["simulate", "Trajectory", "loop_config", "initial_state", "draw_random"]
