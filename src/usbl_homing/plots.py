@@ -453,7 +453,7 @@ def campaign_metrics_figure(result):
     axes[0, 3].set_xlabel("status")
     for a, (name, label, _) in zip(axes[1], INPUTS):
         _hist(a, [r.get(f"control_effort.{name}") for r in rows], color="tab:green")
-        a.set_xlabel(rf"control effort $\int${label}$^2 dt$ ({EFFORT_UNITS[name]})")
+        a.set_xlabel(rf"control effort $\int \{name}^2\,dt$ ({EFFORT_UNITS[name]})")
     for a in axes.flat:
         a.set_ylabel("runs")
         a.grid(alpha=0.3)
@@ -488,11 +488,12 @@ def campaign_conditions_figure(result, scenario=None):
         for s in present:
             m = statuses == s
             c, mk = STATUS_STYLE.get(s, ("black", "o"))
-            face = c if s == "arrived" else "none" if mk in "o^sd" else c
-            axes[0, col].scatter(x[m], t_arrive[m], s=18, marker=mk, edgecolors=c,
-                                 facecolors=face, gid=f"status-{s}")
-            axes[1, col].scatter(x[m], level[s] + jitter[m], s=18, marker=mk, edgecolors=c,
-                                 facecolors=face)
+            # filled for arrived, hollow for the others (x and . have no inside)
+            style = dict(color=c) if mk in "x." or s == "arrived" else dict(
+                edgecolors=c, facecolors="none")
+            axes[0, col].scatter(x[m], t_arrive[m], s=18, marker=mk, gid=f"status-{s}",
+                                 **style)
+            axes[1, col].scatter(x[m], level[s] + jitter[m], s=18, marker=mk, **style)
         if np.all(np.isnan(x)):
             axes[0, col].text(0.5, 0.5, "not known", transform=axes[0, col].transAxes,
                               ha="center")
