@@ -421,8 +421,9 @@ def campaign_trajectories_figure(result, scenario=None):
         labels.append(status)
     if not paths:
         return None
-    radius = float(next(iter(by_run.values())).get("stop_radius_m")
-                   or (scenario.stop_radius if scenario is not None else 0.0))
+    radii = [r["stop_radius_m"] for r in result.rows if r.get("stop_radius_m")]
+    radius = float(radii[0] if radii else scenario.stop_radius if scenario is not None
+                   else 0.0)
     name = (result.aggregates or {}).get("scenario", "")
     return position_views(paths, targets, radius, f"{name}: {len(paths)} sampled runs "
                           f"(colour: status), stop radius {radius:.3g} m", colors=colors,
@@ -434,15 +435,15 @@ def campaign_metrics_figure(result):
     status counts, and the control effort of each channel in its own unit."""
     rows = result.rows
     fig, axes = plt.subplots(2, 4, figsize=(17, 8))
-    _hist(axes[0, 0], [r["time_to_reach_s"] for r in rows if run_status(r) == "arrived"])
+    _hist(axes[0, 0], [r.get("time_to_reach_s") for r in rows if run_status(r) == "arrived"])
     axes[0, 0].set_xlabel("time to reach (s), arrived runs")
-    _hist(axes[0, 1], [r["final_true_range_m"] for r in rows], color="tab:orange")
+    _hist(axes[0, 1], [r.get("final_true_range_m") for r in rows], color="tab:orange")
     for radius in sorted({r["stop_radius_m"] for r in rows if r.get("stop_radius_m")}):
         axes[0, 1].axvline(radius, color="tab:red", ls="--", lw=1.2, gid="stop-radius",
                            label=f"stop radius {radius:.3g} m")
     axes[0, 1].legend(fontsize=8)
     axes[0, 1].set_xlabel("final true range (m)")
-    _hist(axes[0, 2], [r["path_length_m"] for r in rows], color="tab:gray")
+    _hist(axes[0, 2], [r.get("path_length_m") for r in rows], color="tab:gray")
     axes[0, 2].set_xlabel("path length (m)")
     statuses = [run_status(r) for r in rows]
     names = [s for s in STATUS_STYLE if s in statuses] + sorted(
@@ -459,8 +460,10 @@ def campaign_metrics_figure(result):
         a.grid(alpha=0.3)
     agg = result.aggregates or {}
     ci = agg.get("success_rate_ci95", [0, 0])
-    fig.suptitle(f"{agg.get('scenario', '')}: {agg.get('reached', 0)}/{agg.get('runs_done', 0)}"
-                 f" arrived (95 % Wilson interval {ci[0]:.3f}-{ci[1]:.3f})")
+    arrived = agg.get("arrived", agg.get("reached", 0))
+    fig.suptitle(f"{agg.get('scenario', '')}: {arrived}/{agg.get('runs_done', 0)} arrived "
+                 f"(95 % Wilson interval {ci[0]:.3f}-{ci[1]:.3f}; arrived = truly inside the "
+                 "stop radius at the end)")
     fig.tight_layout()
     return fig
 

@@ -240,49 +240,64 @@ def _vector(row, key, default):
 def drawn_conditions(rows, scenario=None):
     """Per run: start range (m), current speed (m/s) and the current's direction relative to
     the start-to-target path (deg, horizontal, in (-180, 180]: 0 = flowing along the path,
-    ±180 = head-on), from the drawn columns (``initial_position_ned_m_*``,
-    ``target_position_ned_m_*``, ``current_speed_mps``, ``current_direction_deg``) when present,
-    else the scenario's values. Returns a dict of arrays, NaN where neither is known."""
-    start0 = None if scenario is None else scenario.position0_ned
-    target0 = None if scenario is None else scenario.target_ned
+    ±90 = across it, ±180 = head-on), from the drawn columns (``initial_position_ned_m_*`` or
+    the polar ``start_range_m`` / ``start_bearing_deg``, ``target_position_ned_m_*``,
+    ``current_speed_mps``, ``current_direction_deg``) when present, else the scenario's values
+    for what it does not draw. Returns a dict of arrays, NaN where neither is known."""
+    drawn = set() if scenario is None else set(scenario.random)
+
+    def fixed(key, value):  # the scenario's value, unless each run draws its own
+        return None if scenario is None or key in drawn else value
+
+    start0 = fixed("initial_position_ned_m", None if scenario is None
+                   else scenario.position0_ned)
+    target0 = fixed("target_position_ned_m", None if scenario is None else scenario.target_ned)
     vc0 = None if scenario is None else np.asarray(scenario.current.mean_ned, float)
+    speed0 = None if vc0 is None else fixed("current_speed_mps", float(np.hypot(*vc0[:2])))
+    dir0 = None if vc0 is None else fixed("current_direction_deg",
+                                          float(np.rad2deg(np.arctan2(vc0[1], vc0[0]))))
     n = len(rows)
     out = {k: np.full(n, np.nan) for k in ("start_range_m", "current_speed_mps",
                                            "current_relative_direction_deg")}
     for i, row in enumerate(rows):
-        start = _vector(row, "initial_position_ned_m", start0)
-        target = _vector(row, "target_position_ned_m", target0)
-        speed = row.get("current_speed_mps")
-        direction = row.get("current_direction_deg")
-        if vc0 is not None:
-            speed = float(np.hypot(vc0[0], vc0[1])) if speed is None else speed
-            direction = float(np.rad2deg(np.arctan2(vc0[1], vc0[0]))) if direction is None \
-                else direction
-        if speed is not None:
-            out["current_speed_mps"][i] = speed
-        if start is None or target is None:
-            continue
-        out["start_range_m"][i] = np.linalg.norm(target - start)
-        if direction is not None:
-            path = np.rad2deg(np.arctan2(target[1] - start[1], target[0] - start[0]))
+        speed = row.get("current_speed_mps", speed0)
+        direction = row.get("current_direction_deg", dir0)
+        out["current_speed_mps"][i] = np.nan if speed is None else speed
+        path = None  # bearing of the path from the start to the target, deg
+        if row.get("start_range_m") is not None:  # a polar start about the target
+            out["start_range_m"][i] = row["start_range_m"]
+            if row.get("start_bearing_deg") is not None:
+                path = row["start_bearing_deg"] + 180.0  # the bearing is target -> start
+        else:
+            start = _vector(row, "initial_position_ned_m", start0)
+            target = _vector(row, "target_position_ned_m", target0)
+            if start is not None and target is not None:
+                out["start_range_m"][i] = np.linalg.norm(target - start)
+                path = np.rad2deg(np.arctan2(target[1] - start[1], target[0] - start[0]))
+        if path is not None and direction is not None:
             rel = (direction - path) % 360.0
             out["current_relative_direction_deg"][i] = rel - 360.0 if rel > 180.0 else rel
     return out
 
 
 def status_table(rows):
-    """Runs per status with the fraction and its 95 % Wilson interval."""
+    """Runs per status with the fraction of the runs that ended (interrupted runs are not
+    judged, as in campaign.json) and its 95 % Wilson interval."""
     from .campaign import success_interval
 
     statuses = [run_status(r) for r in rows]
     names = [s for s in STATUSES if s in statuses] + sorted(set(statuses) - set(STATUSES))
-    n = len(rows)
+    n = sum(1 for s in statuses if s != "interrupted")  # as campaign.json's success rate
     out = []
     for s in names:
         k = statuses.count(s)
+        if s == "interrupted" or n == 0:
+            out.append({"status": s, "runs": k, "fraction": None, "95 % Wilson low": None,
+                        "95 % Wilson high": None})
+            continue
         lo, hi = success_interval(k, n)
-        out.append({"status": s, "runs": k, "fraction": k / n if n else None,
-                    "95 % Wilson low": lo, "95 % Wilson high": hi})
+        out.append({"status": s, "runs": k, "fraction": k / n, "95 % Wilson low": lo,
+                    "95 % Wilson high": hi})
     return out
 
 
@@ -291,7 +306,10 @@ def percentile_table(aggregates):
     metrics = [("time_to_reach_s", "time to reach (arrived runs)", "s"),
                ("final_true_range_m", "final true range", "m"),
                ("final_range_m", "final range believed (USBL)", "m"),
-               ("path_length_m", "path length", "m")]
+               ("miss_m", "miss distance (stopped-short runs: true range - stop radius)",
+                "m"),
+               ("path_length_m", "path length", "m"),
+               ("saturation_time_s", "time with an input saturated", "s")]
     out = []
     for key, label, unit in metrics:
         stats = aggregates.get(key)
@@ -307,7 +325,7 @@ def percentile_table(aggregates):
 RUN_METRICS = ("t_final", "time_to_reach_s", "final_true_range_m", "final_range_m", "miss_m",
                "path_length_m", "control_effort.tau_u", "control_effort.tau_p",
                "control_effort.tau_q", "control_effort.tau_r", "saturation_time_s.any",
-               "usbl_fixes.used", "usbl_fixes.rejected", "wall_time_s")
+               "usbl_fixes.used", "usbl_fixes.rejected", "wall_time_s", "message")
 
 
 def runs_table(rows, scenario=None):
@@ -319,7 +337,7 @@ def runs_table(rows, scenario=None):
         keys = list(r)
         drawn = keys[1:keys.index("seed")] if "seed" in keys and keys[:1] == ["run"] else []
         row = {"run": r.get("run"), "status": run_status(r), "seed": r.get("seed")}
-        row.update({k: r[k] for k in drawn if k != "status"})
+        row.update({k: r[k] for k in drawn})
         row["start_range_m"] = _nan_none(cond["start_range_m"][i])
         row["current_rel_path_deg"] = _nan_none(cond["current_relative_direction_deg"][i])
         row.update({k: r[k] for k in RUN_METRICS if k in r})
@@ -366,15 +384,18 @@ def write_campaign_report(out_dir, result, figures=None):
                                                      "runs_done", "backend", "interrupted",
                                                      "wall_time_s") if k in agg}
     lo, hi = agg.get("success_rate_ci95", [None, None])
-    success = [{"runs done": agg.get("runs_done"), "arrived": agg.get("reached"),
+    arrived = agg.get("arrived", agg.get("reached"))
+    success = [{"runs judged": agg.get("runs_done"), "arrived": arrived,
                 "success rate": agg.get("success_rate"), "95 % Wilson low": lo,
                 "95 % Wilson high": hi}]
     tables = {"Success": success, "Status counts": status_table(result.rows),
               "Percentiles (p5, p25, p50, p75, p95, mean over the runs)":
                   percentile_table(agg)}
-    notes = ("Success means status \"arrived\": the true range at the end is inside the stop "
-             "radius. Intervals are 95 % Wilson score intervals. Every column of every run is "
-             "in campaign.csv next to this file.")
-    return write_report(out_dir, f"Campaign {name}: {agg.get('reached', 0)}/"
+    notes = ("A run ends when the vehicle believes it is inside the stop radius (or at t_max); "
+             "it counts as arrived only when its true final range is inside the stop radius "
+             "(otherwise: stopped-short). Runs judged: all but interrupted ones. Intervals are "
+             "95 % Wilson score intervals. Every column of every run is in campaign.csv next "
+             "to this file.")
+    return write_report(out_dir, f"Campaign {name}: {arrived or 0}/"
                         f"{agg.get('runs_done', 0)} arrived", settings, tables, figures or {},
                         runs_table(result.rows, getattr(result, "scenario", None)), notes=notes)
