@@ -25,7 +25,7 @@ def paper2():
     return simulate(load_scenario("paper-2"))
 
 
-def campaign_source(t_max=500.0):
+def campaign_source(t_max=700.0):
     import tomllib
     return tomllib.loads(preset_text("monte-carlo").replace("t_max_s = 1500.0",
                                                             f"t_max_s = {t_max}"))
@@ -33,15 +33,10 @@ def campaign_source(t_max=500.0):
 
 @pytest.fixture(scope="module")
 def campaign():
-    """8 runs of monte-carlo cut at 500 s: some arrive, some time out. Rows written before
-    runs had a status get one from `reached`; one stopped-short run is faked only when none
-    occurred, so the marking of stopped-short runs is exercised."""
-    res = run_campaign(campaign_source(), 8, seed=3, workers=2, progress=False, sample=8)
-    for r in res.rows:
-        r.setdefault("status", "arrived" if r["reached"] else "timeout")
-    if not any(r["status"] == "stopped-short" for r in res.rows):
-        r = next(r for r in res.rows if r["status"] == "arrived")
-        r.update(status="stopped-short", reached=False, time_to_reach_s=None)
+    """16 runs of monte-carlo cut at 700 s: arrived, stopped-short and timeout runs."""
+    res = run_campaign(campaign_source(), 16, seed=3, workers=2, progress=False, sample=8)
+    statuses = {r["status"] for r in res.rows}
+    assert {"arrived", "stopped-short", "timeout"} <= statuses  # the mix the tests need
     return res
 
 
@@ -108,6 +103,29 @@ def test_trajectory_views_equal_axes_markers_and_stop_radius(paper1):
     assert np.hypot(end_h[0], end_d[0]) == pytest.approx(
         np.linalg.norm(target - [x[-1], y[-1], z[-1]]), rel=1e-12)
     assert true_final <= R * (1 + 1e-9)  # paper-1 arrives
+    plots.close(fig)
+
+
+def test_final_approach_marks_the_believed_transponder(paper3):
+    """paper-3 (seed 0) stops short: the vehicle believed the transponder within the stop
+    radius (range rho) while the truth was farther; the marker sits where it believed."""
+    from scipy.spatial.transform import Rotation
+
+    fig = plots.trajectory_figure(paper3)
+    zoom = find_axis(fig, "final approach")
+    mark = [c for c in zoom.collections if c.get_gid() == "believed-target"]
+    assert len(mark) == 1
+    qw, qx, qy, qz = (paper3[c][-1] for c in ("qw", "qx", "qy", "qz"))
+    e = np.array([paper3[c][-1] for c in ("e_x", "e_y", "e_z")])
+    p_end = paper3.columns("x", "y", "z")[-1]
+    believed = p_end + Rotation.from_quat([qx, qy, qz, qw]).apply(e)
+    target = paper3.target_ned
+    np.testing.assert_allclose(mark[0].get_offsets()[0],
+                               [np.hypot(*(believed - target)[:2]), (believed - target)[2]],
+                               rtol=1e-9, atol=1e-9)
+    assert np.linalg.norm(believed - p_end) == pytest.approx(paper3["rho"][-1], rel=1e-9)
+    assert paper3.status_name == "stopped-short"
+    assert "stopped-short" in fig.texts[0].get_text()
     plots.close(fig)
 
 

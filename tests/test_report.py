@@ -19,7 +19,7 @@ from usbl_homing.scenario import preset_text
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 
 
-def campaign_source(t_max=500.0):
+def campaign_source(t_max=700.0):
     import tomllib
     return tomllib.loads(preset_text("monte-carlo").replace("t_max_s = 1500.0",
                                                             f"t_max_s = {t_max}"))
@@ -27,11 +27,9 @@ def campaign_source(t_max=500.0):
 
 @pytest.fixture(scope="module")
 def campaign_dir(tmp_path_factory):
-    """A written campaign of 8 runs cut at 500 s (some arrive, some time out); rows written
-    before runs had a status get one from `reached`."""
-    res = run_campaign(campaign_source(), 8, seed=3, workers=2, progress=False, sample=8)
-    for r in res.rows:
-        r.setdefault("status", "arrived" if r["reached"] else "timeout")
+    """A written campaign of 16 runs cut at 700 s: arrived, stopped-short and timeout runs."""
+    res = run_campaign(campaign_source(), 16, seed=3, workers=2, progress=False, sample=8)
+    assert {"arrived", "stopped-short", "timeout"} <= {r["status"] for r in res.rows}
     out = tmp_path_factory.mktemp("campaign")
     write_campaign(out, res)
     return out, res

@@ -166,13 +166,15 @@ def _horizontal_distance(p, target):
 
 
 def position_views(paths, targets, stop_radius, title, colors=None, labels=None,
-                   current_ned=None):
+                   current_ned=None, believed_target=None):
     """The 3-D path with a top (north-east) view, a side view (horizontal distance to the
     target against depth) and the final approach around the target, all with equal axes.
 
     ``paths``: list of N x 3 NED positions; ``targets``: one NED target per path (or one for
     all); ``stop_radius`` (m) is drawn as a sphere in 3-D and as its exact outline in the
-    other views (a circle in the top view, a half circle in the side view)."""
+    other views (a circle in the top view, a half circle in the side view).
+    ``believed_target``: where the vehicle believed the transponder was at the end (NED),
+    marked in the final approach."""
     targets = np.asarray(targets, dtype=float).reshape(-1, 3)
     if len(targets) == 1:
         targets = np.repeat(targets, len(paths), axis=0)
@@ -207,6 +209,11 @@ def position_views(paths, targets, stop_radius, title, colors=None, labels=None,
     side.scatter(_horizontal_distance(starts, targets.T), starts[:, 2], **kw_start)
     side.scatter(np.zeros(len(uniq)), uniq[:, 2], **kw_target)
     zoom.scatter([0], [0], **kw_target)
+    if believed_target is not None:
+        b = np.asarray(believed_target, float) - targets[0]
+        zoom.scatter([np.hypot(b[0], b[1])], [b[2]], marker="*", s=140, facecolors="none",
+                     edgecolors="tab:red", zorder=6, gid="believed-target",
+                     label="transponder as last believed")
     a = np.linspace(-np.pi / 2, np.pi / 2, 181)  # the sphere in (horizontal, depth): exact
     for tg in uniq:
         _sphere(ax3, tg, stop_radius)
@@ -229,7 +236,8 @@ def position_views(paths, targets, stop_radius, title, colors=None, labels=None,
     side.set_ylabel("depth (m)")
     side.invert_yaxis()
     side.set_title("side view", fontsize=10)
-    half = 5.0 * stop_radius
+    end_range = np.linalg.norm(ends - targets, axis=1)
+    half = max(5.0 * stop_radius, 1.15 * float(np.percentile(end_range, 90)))
     zoom.set_xlim(-0.5 * stop_radius, 2 * half - 0.5 * stop_radius)
     zoom.set_ylim(half, -half)  # depth downward
     zoom.set_xlabel("horizontal distance to the transponder (m)")
@@ -268,9 +276,18 @@ def trajectory_figure(traj, target=None, stop_radius=None):
     vc = [column(traj, c) for c in ("vc_n", "vc_e", "vc_d")]
     current = None if vc[0] is None else np.array([v.mean() for v in vc])
     status = getattr(traj, "status_name", None) or traj.message
-    title = (f"{traj.scenario}: trajectory ({status}, t = {traj['t'][-1]:.1f} s, "
-             f"stop radius {stop_radius:.3g} m)")
-    return position_views([p], [target], stop_radius, title, current_ned=current)
+    true_final = float(np.linalg.norm(np.asarray(target) - p[-1]))
+    title = (f"{traj.scenario}: trajectory ({status}: true final range {true_final:.3g} m, "
+             f"stop radius {stop_radius:.3g} m, t = {traj['t'][-1]:.1f} s)")
+    believed = None
+    e = [column(traj, c) for c in ("e_x", "e_y", "e_z")]
+    if e[0] is not None:  # the body-frame target position the law used last, rotated to NED
+        from .rotations import quat_to_rotmat
+
+        q = traj.columns("qw", "qx", "qy", "qz")[-1]
+        believed = p[-1] + quat_to_rotmat(q) @ np.array([v[-1] for v in e])
+    return position_views([p], [target], stop_radius, title, current_ned=current,
+                          believed_target=believed)
 
 
 def states_figure(traj, input_limits=None):
