@@ -142,8 +142,8 @@ def _settings_html(settings):
     for name, value in settings.items():
         parts.append(f"<h3>{html.escape(str(name))}</h3>")
         if isinstance(value, str):
-            parts.append(f"<details><summary>show</summary><pre>{html.escape(value)}</pre>"
-                         "</details>")
+            parts.append("<details><summary>show the TOML</summary>"
+                         f"<pre>{html.escape(value)}</pre></details>")
         elif isinstance(value, dict):
             flat = _flatten(value)
             parts.append(_table([{"setting": k, "value": _display(v)} for k, v in flat.items()],
