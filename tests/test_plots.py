@@ -341,3 +341,35 @@ def test_campaign_figures_without_drawn_columns_use_the_scenario(campaign):
     assert np.allclose(x, np.linalg.norm([500, 500, 450]))
     for f in figs.values():
         plots.close(f)
+
+
+def test_conditions_of_polar_starts_match_the_drawn_positions():
+    """A polar start (range and bearing about the target): the conditions from the row's
+    polar columns equal those from the start position the run actually used."""
+    import tomllib
+
+    from usbl_homing.campaign import flatten
+    from usbl_homing.runner import draw_random
+
+    d = tomllib.loads(preset_text("monte-carlo"))
+    d["random"].pop("initial_position_ned_m")
+    d["random"]["start_range_m"] = {"uniform": [200.0, 400.0]}
+    d["random"]["start_bearing_deg"] = {"uniform": [0.0, 360.0]}
+    d["random"]["start_elevation_deg"] = {"uniform": [-10.0, 10.0]}
+    sc = load_scenario(d)
+    rng = np.random.default_rng(8)
+    rows, actual = [], []
+    for k in range(12):
+        s2, drawn = draw_random(sc, rng)
+        rows.append({"run": k, **flatten({"seed": k}, drawn)})
+        start = np.asarray(s2.position0_ned)
+        plain = {"run": k, "current_speed_mps": drawn["current_speed_mps"][0],
+                 "current_direction_deg": drawn["current_direction_deg"][0]}
+        for i in range(3):
+            plain[f"initial_position_ned_m_{i}"] = start[i]
+            plain[f"target_position_ned_m_{i}"] = s2.target_ned[i]
+        actual.append(plain)
+    polar, cartesian = drawn_conditions(rows, sc), drawn_conditions(actual)
+    for key in polar:
+        np.testing.assert_allclose(polar[key], cartesian[key], rtol=1e-9, atol=1e-9)
+    assert np.ptp(polar["current_relative_direction_deg"]) > 90  # a real spread was tested
