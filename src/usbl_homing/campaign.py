@@ -166,6 +166,7 @@ class CampaignResult:
     aggregates: dict = None
     logs: dict = field(default_factory=dict)  # run index -> decimated log (opt-in)
     scenario: object = None  # the loaded Scenario (for figures and reports)
+    source: dict = None  # the scenario as parsed TOML (shown in report.html)
 
 
 class _Progress:
@@ -268,7 +269,7 @@ def run_campaign(scenario, runs, seed=0, workers=None, scheduler=None, sample=20
     done = {r["run"] for r in done_rows}
     keep = set(range(min(sample, runs)))
     items = ((k, run_seed(seed, k)) for k in range(runs) if k not in done)  # lazily
-    result = CampaignResult(rows=list(done_rows), scenario=sc)
+    result = CampaignResult(rows=list(done_rows), scenario=sc, source=source)
     bar = _Progress(runs, progress, initial=len(done))
     logs = {}
     start = time.perf_counter()
@@ -587,8 +588,8 @@ def _write_log(out, k, data):
 
 
 def write_campaign(out_dir, result, plots=True):
-    """campaign.json and the figures (and campaign.csv and runs/run-K.csv, unless the
-    campaign already streamed them into this directory)."""
+    """campaign.json, the figures and report.html (and campaign.csv and runs/run-K.csv,
+    unless the campaign already streamed them into this directory)."""
     from .output import write_csv_table, write_json
 
     out = Path(out_dir)
@@ -598,9 +599,14 @@ def write_campaign(out_dir, result, plots=True):
     write_json(out / "campaign.json", result.aggregates)
     for k, data in sorted(getattr(result, "logs", {}).items()):
         _write_log(out, k, data)
+    figures = {}
     if plots and result.rows:
         from . import plots as plotting
 
         for name, fig in plotting.campaign_figures(result).items():
-            fig.savefig(out / f"{name}.png", dpi=110)
+            figures[name] = out / f"{name}.png"
+            fig.savefig(figures[name], dpi=110)
             plotting.close(fig)
+    from .report import write_campaign_report
+
+    write_campaign_report(out, result, figures)
