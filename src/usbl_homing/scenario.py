@@ -146,6 +146,9 @@ FIELDS = [
        allow_inf=True, unit="N", doc="surge force limit (inf: none)"),
     _F("vehicle.max_torque_Nm", "vector", [float("inf")] * 3, n=3, low=0.0, low_open=True,
        high=1e9, allow_inf=True, unit="N m", doc="[τ_p, τ_q, τ_r] limits"),
+    _F("vehicle.full", "special", None,
+       doc="plant.model = \"full\": the full model's tables (as a vehicle file's [full]); "
+           "replaces the preset's"),
     # array
     _F("array.preset", "choice", None, choices=tuple(sorted(ARRAY_PRESETS)),
        doc="receiver geometry preset (or receivers_m)"),
@@ -264,13 +267,9 @@ FIELDS = [
     _F("usbl.misalignment_deg", "vector", [0.0, 0.0, 0.0], n=3, low=-180.0, high=180.0,
        unit="deg", modes=SAMPLED, doc="the receivers turned by these ZYX angles"),
     _F("actuators.saturation", "bool", False, doc="clip each channel to the vehicle's limits"),
-    # the truth plant and its actuators (plant_full.read_plant_section; docs/vehicles.md)
-    _F("plant.model", "choice", "reduced", choices=("reduced", "full"),
-       doc="the law's model class (2)/(17), or the vehicle's complete published 6-DOF model"),
-    _F("vehicle.full", "special", None,
-       doc="the full model's tables (as a vehicle file's [full]); replaces the preset's"),
     _F("actuators.model", "choice", "ideal", choices=("ideal", "fins"),
-       doc="τ applied as commanded, or through fins (moment ∝ u², plant.model = \"full\")"),
+       doc="τ applied as commanded, or through fins and propeller (moment ∝ u²; needs "
+           "plant.model = \"full\")"),
     _F("actuators.fin_max_angle_deg", "number", None, low=0.0, low_open=True, high=90.0,
        unit="deg", modes=SAMPLED, doc="fins: overrides the vehicle's fin angle limit"),
     _F("actuators.fin_max_rate_degps", "number", None, low=0.0, low_open=True, high=1e4,
@@ -285,6 +284,9 @@ FIELDS = [
        high=10.0, doc="fixed factors on the linear damping"),
     _F("uncertainty.quadratic_damping_factors", "vector", None, n=6, low=0.0, low_open=True,
        high=10.0, doc="fixed factors on the quadratic damping"),
+    # the truth plant (plant_full.read_plant_section; docs/vehicles.md)
+    _F("plant.model", "choice", "reduced", choices=("reduced", "full"),
+       doc="the law's model class (2)/(17), or the vehicle's complete published 6-DOF model"),
 ]
 FIELD = {f.key: f for f in FIELDS}
 HINTS = {"vehicle.mass_kg": " (M includes added mass: give vehicle.rigid_body_mass_kg and "
