@@ -364,3 +364,34 @@ def test_reduced_plant_is_bit_identical_to_the_golden_runs(key):
     assert [float(v).hex() for v in tr.final_state] == ref["final_state"]
     assert [float(v).hex() for v in tr.metrics] == ref["metrics"]
     assert hashlib.sha256(d.tobytes()).hexdigest() == ref["sha256"]
+
+
+def test_a_user_vehicle_gives_its_own_full_tables(tmp_path):
+    """vehicle.file with a [full] table, and an inline [vehicle.full] that replaces the
+    preset's (here Prestero's measured buoyancy, ≈ 306 N: the vehicle rises)."""
+    import tomllib
+    from importlib import resources
+    text = (resources.files("usbl_homing") / "vehicles" / "remus100.toml").read_text()
+    path = tmp_path / "myauv.toml"
+    path.write_text(text.replace('name = "remus100"', 'name = "myauv"'))
+    data = tomllib.loads(preset_text("monte-carlo"))
+    data.update(vehicle={"file": str(path)}, plant={"model": "full"},
+                uncertainty={"fraction": 0.0})
+    sc = load_scenario(data)
+    assert sc.plant.full.name == "myauv"
+    np.testing.assert_array_equal(sc.plant.full.M, preset_full_model("remus100").M)
+    full = tomllib.loads(text)["full"]
+    full["buoyancy_N"] = 306.0
+    sc = scenario_with("monte-carlo", vehicle={"preset": "remus100", "full": full},
+                       plant={"model": "full"}, uncertainty={"fraction": 0.0})
+    assert sc.plant.full.buoyancy_N == 306.0
+    rates = full_derivative(level_state(0.0), np.zeros(6), np.zeros(4), False,
+                            sc.plant.full.arrays(), np.zeros(3))
+    assert rates[9] == pytest.approx(-(306.0 - 299.0) * np.linalg.inv(sc.plant.full.M)[2, 2],
+                                     rel=1e-12)  # net upward force (W - B) on ẇ
+    with pytest.raises(ScenarioError, match=r"vehicle\.full: used only with plant\.model"):
+        scenario_with("monte-carlo", vehicle={"preset": "remus100", "full": full})
+    bad = dict(full, derivatives={"N_ur": "fast"})
+    with pytest.raises(ScenarioError, match=r"vehicle\.full\.derivatives\.N_ur: must be"):
+        scenario_with("monte-carlo", vehicle={"preset": "remus100", "full": bad},
+                      plant={"model": "full"}, uncertainty={"fraction": 0.0})
