@@ -1,4 +1,4 @@
-"""Fins and propeller (plant_full.allocate / move_fins / actuator_forces): the moment the law
+"""Fins and propeller (plant_full.allocate / move_fins / applied_for_log): the moment the law
 gets is the fins' lift, ∝ u² and bounded by the fin angle, the fins move at a bounded rate,
 and the log carries what was applied. Reference numbers are typed in from the sources
 (Prestero 2001 Table C.10; Healey & Lienard 1993 via MSS npsauv.m)."""

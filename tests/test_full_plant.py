@@ -15,8 +15,8 @@ import pytest
 from scipy.integrate import quad
 from scipy.optimize import fsolve
 
-from usbl_homing.plant_full import (full_derivative, full_model_from_table, preset_full_model,
-                                    rk4_full_inplace)
+from usbl_homing.plant_full import (N_SCRATCH, full_derivative, full_model_from_table,
+                                    preset_full_model, rk4_full_inplace)
 from usbl_homing.runner import simulate
 from usbl_homing.scenario import ScenarioError, load_scenario, preset_text
 from usbl_homing.simulation import COLUMNS
@@ -145,7 +145,7 @@ def test_nps_mass_matrix_diagonal_matches_the_reduced_preset():
 def run_straight(fm, tau6, fins, eps_on, u0, t_end, dt=0.02):
     fa = fm.arrays()
     x = level_state(u0)
-    work, s = np.empty((5, 13)), np.empty(18)
+    work, s = np.empty((5, 13)), np.empty(N_SCRATCH)
     rs = []
     for k in range(int(round(t_end / dt))):
         rk4_full_inplace(x, tau6, fins, eps_on, dt, fa, np.zeros(3), work, s)
@@ -283,7 +283,7 @@ def test_unforced_undamped_full_plant_conserves_kinetic_energy():
     fa = fm.arrays()
     x = level_state(2.0)
     x[8:13] = [0.3, -0.2, 0.05, 0.1, -0.08]
-    work, s = np.empty((5, 13)), np.empty(18)
+    work, s = np.empty((5, 13)), np.empty(N_SCRATCH)
 
     def energy(x):
         nu = x[7:13]

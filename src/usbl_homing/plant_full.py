@@ -48,17 +48,53 @@ LOG_COLUMNS = APPLIED_NAMES + FIN_NAMES
 N_LOG = len(LOG_COLUMNS)
 # simulation.RunState.act: applied τ (6), fin angles (4), fin commands (4), logged applied τ (6)
 N_ACT = 20
+N_SCRATCH = 19  # floats of scratch full_rates needs
 # Cross-flow strips of the midpoint rule (MSS npsauv.m uses 11 points L/10 apart).
 N_STRIPS = 20
 U_FLOOR = 1e-3  # m/s: the allocation divides by max(u², U_FLOOR²)
 
 # The arrays the compiled kernels take (float64 throughout; one numba type for every plant).
+# The derivative table and the fin terms are kept as sparse term lists over the vector
+# e = [ν (6), |ν| (6), 1]: term n adds c[n] e[a[n]] e[b[n]] (times ε when wake[n] = 1, and
+# times the fin angle δ[ch[n]] (δ² when sq[n] = 1) when ch[n] >= 0) to force row i[n].
 FullArrays = namedtuple("FullArrays", [
-    "Minv", "MRB", "MA", "use_CA", "lin", "bil", "qabs",
+    "Minv", "MRB", "MA", "use_CA", "t_i", "t_a", "t_b", "t_c", "t_wake", "t_ch", "t_sq",
     "cf_x", "cf_y", "cf_z", "W", "B", "r_G", "r_B",
-    "fin_uu", "fin_uu2", "fin_uv", "fin_uu_n", "fin_uu2_n", "fin_uv_n", "wake_bil",
     "has_wake", "wake_eta", "wake_ct", "wake_r2cd0",
 ])
+E_ABS = 6  # e[6 + j] = |ν_j|
+E_ONE = 12  # e[12] = 1
+
+
+def term_lists(lin, bil, qabs, fins):
+    """The sparse term lists of FullArrays from the dense tables of a FullModel."""
+    rows = []  # (i, a, b, c, wake, channel, squared)
+    for i in range(6):
+        for j in range(6):
+            if lin[i, j]:
+                rows.append((i, j, E_ONE, lin[i, j], 0, -1, 0))
+            if qabs[i, j]:
+                rows.append((i, j, E_ABS + j, qabs[i, j], 0, -1, 0))
+            for k in range(j, 6):
+                if bil[i, j, k]:
+                    rows.append((i, j, k, bil[i, j, k], 0, -1, 0))
+                if fins["wake"][i, j, k]:
+                    rows.append((i, j, k, fins["wake"][i, j, k], 1, -1, 0))
+    for ch in range(N_FINS):
+        for i in range(6):
+            for wake, sfx in ((0, ""), (1, "_n")):
+                if fins["uu" + sfx][ch, i]:
+                    rows.append((i, 0, 0, fins["uu" + sfx][ch, i], wake, ch, 0))
+                if fins["uu2" + sfx][ch, i]:
+                    rows.append((i, 0, 0, fins["uu2" + sfx][ch, i], wake, ch, 1))
+                for j in range(1, 6):
+                    if fins["uv" + sfx][ch, i, j]:
+                        rows.append((i, 0, j, fins["uv" + sfx][ch, i, j], wake, ch, 0))
+    cols = list(zip(*rows)) if rows else [()] * 7
+    as_int = lambda c: np.array(c, dtype=np.int64)  # noqa: E731
+    return dict(t_i=as_int(cols[0]), t_a=as_int(cols[1]), t_b=as_int(cols[2]),
+                t_c=np.array(cols[3], dtype=float), t_wake=as_int(cols[4]),
+                t_ch=as_int(cols[5]), t_sq=as_int(cols[6]))
 ActuatorArrays = namedtuple("ActuatorArrays", [
     "model", "max_angle", "max_rate", "max_thrust", "gang", "k_prop", "b_yaw", "b_pitch",
     "b_roll",
@@ -158,18 +194,14 @@ class FullModel:
 
     def arrays(self):
         x, cy, cz = self.crossflow
-        f = self.fins
         return FullArrays(
             Minv=np.linalg.inv(self.M), MRB=self.M_RB.copy(), MA=self.M_A.copy(),
-            use_CA=1.0 if self.added_mass_coriolis else 0.0, lin=self.lin.copy(),
-            bil=self.bil.copy(), qabs=self.qabs.copy(), cf_x=x.copy(), cf_y=cy.copy(),
-            cf_z=cz.copy(), W=float(self.weight_N), B=float(self.buoyancy_N),
-            r_G=self.r_G.copy(), r_B=self.r_B.copy(), fin_uu=f["uu"].copy(),
-            fin_uu2=f["uu2"].copy(), fin_uv=f["uv"].copy(), fin_uu_n=f["uu_n"].copy(),
-            fin_uu2_n=f["uu2_n"].copy(), fin_uv_n=f["uv_n"].copy(),
-            wake_bil=f["wake"].copy(), has_wake=float(self.wake[0]),
-            wake_eta=float(self.wake[1]), wake_ct=float(self.wake[2]),
-            wake_r2cd0=float(self.wake[3]))
+            use_CA=1.0 if self.added_mass_coriolis else 0.0,
+            **term_lists(self.lin, self.bil, self.qabs, self.fins),
+            cf_x=x.copy(), cf_y=cy.copy(), cf_z=cz.copy(), W=float(self.weight_N),
+            B=float(self.buoyancy_N), r_G=self.r_G.copy(), r_B=self.r_B.copy(),
+            has_wake=float(self.wake[0]), wake_eta=float(self.wake[1]),
+            wake_ct=float(self.wake[2]), wake_r2cd0=float(self.wake[3]))
 
     def actuator_arrays(self, model, max_angle=None, max_rate=None):
         """The allocation's data: pitch, yaw and roll moment per (u² rad) of the channels."""
@@ -361,17 +393,16 @@ def preset_full_model(preset):
 
 def empty_arrays():
     """Placeholder FullArrays / ActuatorArrays for a reduced plant (one numba type)."""
-    z6, z66 = np.zeros(6), np.zeros((6, 6))
+    z66 = np.zeros((6, 6))
+    empty_fins = {k: np.zeros((N_FINS, 6)) for k in ("uu", "uu2", "uu_n", "uu2_n")}
+    empty_fins.update(uv=np.zeros((N_FINS, 6, 6)), uv_n=np.zeros((N_FINS, 6, 6)),
+                      wake=np.zeros((6, 6, 6)))
     fa = FullArrays(
-        Minv=np.eye(6), MRB=np.eye(6), MA=z66.copy(), use_CA=0.0, lin=z66.copy(),
-        bil=np.zeros((6, 6, 6)), qabs=z66.copy(), cf_x=np.zeros(0), cf_y=np.zeros(0),
-        cf_z=np.zeros(0), W=0.0, B=0.0, r_G=np.zeros(3), r_B=np.zeros(3),
-        fin_uu=np.zeros((N_FINS, 6)), fin_uu2=np.zeros((N_FINS, 6)),
-        fin_uv=np.zeros((N_FINS, 6, 6)), fin_uu_n=np.zeros((N_FINS, 6)),
-        fin_uu2_n=np.zeros((N_FINS, 6)), fin_uv_n=np.zeros((N_FINS, 6, 6)),
-        wake_bil=np.zeros((6, 6, 6)), has_wake=0.0, wake_eta=0.0, wake_ct=0.0,
+        Minv=np.eye(6), MRB=np.eye(6), MA=z66.copy(), use_CA=0.0,
+        **term_lists(z66, np.zeros((6, 6, 6)), z66, empty_fins),
+        cf_x=np.zeros(0), cf_y=np.zeros(0), cf_z=np.zeros(0), W=0.0, B=0.0,
+        r_G=np.zeros(3), r_B=np.zeros(3), has_wake=0.0, wake_eta=0.0, wake_ct=0.0,
         wake_r2cd0=0.0)
-    del z6
     act = ActuatorArrays(model=ACT_IDEAL, max_angle=0.0, max_rate=0.0, max_thrust=0.0,
                          gang=0.0, k_prop=0.0, b_yaw=0.0, b_pitch=0.0, b_roll=0.0)
     return fa, act
@@ -464,37 +495,56 @@ def loop_arrays(spec):
 # ---------------------------------------------------------------- the compiled model
 
 @njit_inline
-def actuator_forces(u, nu, tau6, fins, eps_on, fa, out):
-    """Generalized force of the actuators into ``out`` (6): ``tau6`` (thrust and moments
-    applied directly) plus the fin terms (u² δ, u² δ², u ν_j δ) and, with Healey's propeller,
-    the wake terms times ε (Healey & Lienard 1993, as in MSS npsauv.m)."""
-    eps = 0.0
-    if eps_on and fa.has_wake > 0.0:
-        # thrust T = ½ρL²C_d0 (η_c n)|η_c n|  ->  η = η_c n / u
-        T = tau6[0]
-        en = np.sqrt(abs(T) / fa.wake_r2cd0)
-        uu = u if abs(u) > U_FLOOR else (U_FLOOR if u >= 0.0 else -U_FLOOR)
-        eta = (en if T >= 0.0 else -en) / uu
-        ct = fa.wake_ct * abs(eta) * eta
-        sgn = (1.0 if T >= 0.0 else -1.0) * (1.0 if uu >= 0.0 else -1.0)
-        eps = -1.0 + sgn * (np.sqrt(ct + 1.0) - 1.0) / (np.sqrt(fa.wake_ct + 1.0) - 1.0)
-        if ct + 1.0 < 0.0:
-            eps = -1.0
-    u2 = u * u
+def _propeller_eps(u, tau6, eps_on, fa):
+    """Healey's propeller-wake factor ε (MSS npsauv.m) from the thrust T = tau6[0]: with
+    T = ½ρL²C_d0 (η_c n)|η_c n|, η = η_c n / u, C_t = c_t |η|η; 0 without the wake model."""
+    if not (eps_on and fa.has_wake > 0.0):
+        return 0.0
+    T = tau6[0]
+    en = np.sqrt(abs(T) / fa.wake_r2cd0)
+    uu = u if abs(u) > U_FLOOR else (U_FLOOR if u >= 0.0 else -U_FLOOR)
+    eta = (en if T >= 0.0 else -en) / uu
+    ct = fa.wake_ct * abs(eta) * eta
+    if ct + 1.0 < 0.0:
+        return -1.0
+    sgn = (1.0 if T >= 0.0 else -1.0) * (1.0 if uu >= 0.0 else -1.0)
+    return -1.0 + sgn * (np.sqrt(ct + 1.0) - 1.0) / (np.sqrt(fa.wake_ct + 1.0) - 1.0)
+
+
+@njit_inline
+def _add_terms(e, fins, eps, fa, f, fins_only):
+    """f[i] += c e[a] e[b] (× ε) (× δ or δ²) over the term lists (all, or the fin terms)."""
+    for n in range(fa.t_c.shape[0]):
+        ch = fa.t_ch[n]
+        if fins_only and ch < 0:
+            continue
+        val = fa.t_c[n] * e[fa.t_a[n]] * e[fa.t_b[n]]
+        if fa.t_wake[n] != 0:
+            val *= eps
+        if ch >= 0:
+            d = fins[ch]
+            val *= d * d if fa.t_sq[n] != 0 else d
+        f[fa.t_i[n]] += val
+
+
+@njit_inline
+def _fill_e(x, e):
+    for j in range(6):
+        e[j] = x[7 + j]
+        e[6 + j] = abs(x[7 + j])
+    e[12] = 1.0
+
+
+@njit
+def applied_for_log(x, tau6, fins, eps_on, fa, out):
+    """The actuators' generalized force at state x (the log's tau_applied_*): tau6 plus the
+    fin terms (u² δ, u² δ², u ν_j δ, and for NPS their wake parts × ε)."""
+    e = np.empty(13)
+    _fill_e(x, e)
+    eps = _propeller_eps(x[7], tau6, eps_on, fa)
     for i in range(6):
-        f = tau6[i]
-        for c in range(N_FINS):
-            d = fins[c]
-            if d != 0.0:
-                f += (fa.fin_uu[c, i] + eps * fa.fin_uu_n[c, i]) * u2 * d
-                f += (fa.fin_uu2[c, i] + eps * fa.fin_uu2_n[c, i]) * u2 * d * d
-                for j in range(1, 6):
-                    f += (fa.fin_uv[c, i, j] + eps * fa.fin_uv_n[c, i, j]) * u * nu[j] * d
-        if eps != 0.0:
-            for j in range(6):
-                for k in range(j, 6):
-                    f += eps * fa.wake_bil[i, j, k] * nu[j] * nu[k]
-        out[i] = f
+        out[i] = tau6[i]
+    _add_terms(e, fins, eps, fa, out, True)
 
 
 @njit_inline
@@ -520,8 +570,8 @@ def _coriolis_sub(Mx, nu, f):
 
 @njit_inline
 def full_rates(x, tau6, fins, eps_on, fa, current_ned, out, s):
-    """ẋ of the full plant into ``out`` (13); ``s`` is scratch (>= 18 floats). Kinematics as in
-    vehicle.plant_rates (ṗ = R v_r + v_c, q̇ = ½ q ⊗ [0, ω])."""
+    """ẋ of the full plant into ``out`` (13); ``s`` is scratch (N_SCRATCH floats). Kinematics
+    as in vehicle.plant_rates (ṗ = R v_r + v_c, q̇ = ½ q ⊗ [0, ω])."""
     qw, qx, qy, qz = x[3], x[4], x[5], x[6]
     R00 = 1.0 - 2.0 * (qy * qy + qz * qz)
     R01 = 2.0 * (qx * qy - qw * qz)
@@ -541,25 +591,17 @@ def full_rates(x, tau6, fins, eps_on, fa, current_ned, out, s):
     out[4] = 0.5 * (qw * p + qy * r - qz * q)
     out[5] = 0.5 * (qw * q - qx * r + qz * p)
     out[6] = 0.5 * (qw * r + qx * q - qy * p)
-    nu = s[0:6]
-    f = s[6:12]
-    g = s[12:18]
+    e = s[0:13]  # [ν, |ν|, 1]
+    f = s[13:19]
+    _fill_e(x, e)
     for i in range(6):
-        nu[i] = x[7 + i]
-    actuator_forces(u, nu, tau6, fins, eps_on, fa, f)
+        f[i] = tau6[i]
+    # the derivative table, the fin terms and the propeller-wake terms (× ε)
+    _add_terms(e, fins, _propeller_eps(u, tau6, eps_on, fa), fa, f, False)
     # -C_RB(ν_r)ν_r, and -C_A(ν_r)ν_r unless the derivatives already hold it
-    _coriolis_sub(fa.MRB, nu, f)
+    _coriolis_sub(fa.MRB, e, f)
     if fa.use_CA > 0.0:
-        _coriolis_sub(fa.MA, nu, f)
-    # the derivative table: linear, bilinear ν_j ν_k (j <= k) and ν_j|ν_j|
-    for i in range(6):
-        acc = 0.0
-        for j in range(6):
-            nj = nu[j]
-            acc += (fa.lin[i, j] + fa.qabs[i, j] * abs(nj)) * nj
-            for k in range(j, 6):
-                acc += fa.bil[i, j, k] * nj * nu[k]
-        f[i] += acc
+        _coriolis_sub(fa.MA, e, f)
     # cross-flow drag, strip theory: local (v + x r, w - x q), each c v_l|v_l|
     for k in range(fa.cf_x.shape[0]):
         xs = fa.cf_x[k]
@@ -583,23 +625,21 @@ def full_rates(x, tau6, fins, eps_on, fa, current_ned, out, s):
         acc = 0.0
         for j in range(6):
             acc += fa.Minv[i, j] * f[j]
-        g[i] = acc
-    for i in range(6):
-        out[7 + i] = g[i]
+        out[7 + i] = acc
 
 
 @njit
 def full_derivative(x, tau6, fins, eps_on, fa, current_ned):
     """ẋ of the full plant as a new array (tests and linearisation)."""
     out = np.empty(N_PLANT)
-    full_rates(x, tau6, fins, eps_on, fa, current_ned, out, np.empty(18))
+    full_rates(x, tau6, fins, eps_on, fa, current_ned, out, np.empty(N_SCRATCH))
     return out
 
 
 @njit
 def rk4_full_inplace(x, tau6, fins, eps_on, dt, fa, current_ned, work, s):
     """One RK4 step of the full plant in place, inputs and fin angles held (as
-    simulation.rk4_plant_inplace); ``work`` (5, 13) and ``s`` (18) are scratch."""
+    simulation.rk4_plant_inplace); ``work`` (5, 13) and ``s`` (N_SCRATCH) are scratch."""
     acc, k, xt = work[0], work[1], work[4]
     for i in range(N_PLANT):
         xt[i] = x[i]
@@ -623,7 +663,7 @@ def full_step(x, tau6, fins, eps_on, dt, fa, current_ned):
     """``rk4_full_inplace`` on a copy: the new state."""
     xn = x.copy()
     rk4_full_inplace(xn, tau6, fins, eps_on, dt, fa, current_ned, np.empty((5, N_PLANT)),
-                     np.empty(18))
+                     np.empty(N_SCRATCH))
     return xn
 
 
@@ -672,15 +712,6 @@ def move_fins(fins, fin_cmd, dt, act):
     for c in range(N_FINS):
         d = fin_cmd[c] - fins[c]
         fins[c] += _clip(d, step)
-
-
-@njit
-def applied_for_log(x, tau6, fins, eps_on, fa, out):
-    """The actuators' generalized force at state x (the log's tau_applied_*)."""
-    nu = np.empty(6)
-    for i in range(6):
-        nu[i] = x[7 + i]
-    actuator_forces(x[7], nu, tau6, fins, eps_on, fa, out)
 
 
 __all__ = ["FullModel", "FullArrays", "ActuatorArrays", "PlantSpec", "full_model_from_table",

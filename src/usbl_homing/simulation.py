@@ -30,8 +30,8 @@ from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIE
                       predict_step, saturate_inplace, true_position_body, usbl_fix)
 from .usbl import estimate_position, measure
 from .vehicle import N_PLANT, plant_derivative_into, plant_rates
-from .plant_full import (ACT_FINS, LOG_COLUMNS, N_ACT, N_FINS, N_LOG, PLANT_FULL, allocate,
-                         applied_for_log, full_rates, move_fins, rk4_full_inplace)
+from .plant_full import (ACT_FINS, LOG_COLUMNS, N_ACT, N_FINS, N_LOG, N_SCRATCH, PLANT_FULL,
+                         allocate, applied_for_log, full_rates, move_fins, rk4_full_inplace)
 
 CONTINUOUS = 0
 SAMPLED = 1
@@ -165,7 +165,7 @@ def evaluate(t, X, q_ref, cfg):
     current_into(t, cfg.current_table, vc)
     if cfg.plant_model == PLANT_FULL:  # ideal actuators (fins need the sampled loop)
         tau6 = np.array([tau[0], 0.0, 0.0, tau[1], tau[2], tau[3]])
-        full_rates(X, tau6, np.zeros(N_FINS), False, cfg.full, vc, dX, np.empty(18))
+        full_rates(X, tau6, np.zeros(N_FINS), False, cfg.full, vc, dX, np.empty(N_SCRATCH))
     else:
         plant_derivative_into(X, tau, cfg.veh_plant, vc, dX)  # fills dX[0:13]
     dX[13:16] = cross(omega_g, X[13:16])
@@ -531,7 +531,7 @@ def advance_sampled(st, cfg, log, rng, step_end):
     fins_on = cfg.act.model == ACT_FINS
     # full plant: the applied τ (plant_full.allocate), fin angles (rad) and their commands
     tau6, fins, fin_cmd = st.act[0:6], st.act[6:10], st.act[10:14]
-    scratch = np.empty(18)
+    scratch = np.empty(N_SCRATCH)
     done = False
     status = TIME_OUT
     while True:
