@@ -324,3 +324,14 @@ def test_log_period_inf_refused(capsys, tmp_path):
               "--log-period", "inf"])
     assert exc.value.code == 2
     assert "--log-period" in capsys.readouterr().err
+
+
+def test_npz_log_is_the_csv_log_exactly(tmp_path):
+    from usbl_homing.output import read_run
+    assert main(["run", "close-range", "--out", str(tmp_path / "c"), "--no-plots"]) == 0
+    assert main(["run", "close-range", "--out", str(tmp_path / "n"), "--no-plots",
+                 "--log-format", "npz"]) == 0
+    a, b = read_run(tmp_path / "c"), read_run(tmp_path / "n")
+    assert list(a) == list(b)
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k

@@ -25,6 +25,8 @@ def _parser():
     run.add_argument("scenario", help="a preset name (see 'scenarios') or a path to a .toml file")
     run.add_argument("--out", required=True, help="output directory")
     run.add_argument("--no-plots", action="store_true", help="skip the figures")
+    run.add_argument("--log-format", choices=("csv", "npz"), default="csv",
+                     help="run.csv (text, 17 digits) or run.npz (binary, exact, faster)")
     run.add_argument("--seed", type=_seed, default=0,
                      help="seed of the run's random generator (noise, drawn parameters; "
                           "default 0)")
@@ -130,7 +132,8 @@ def _cmd_run(args):
     sc = load_scenario(args.scenario)
     check_out_dir(args.out)  # before the run, not after it
     traj = simulate(sc, seed=args.seed, interruptible=True)
-    summary = write_run(args.out, traj, plots=not args.no_plots)
+    summary = write_run(args.out, traj, plots=not args.no_plots,
+                        log_format=getattr(args, "log_format", "csv"))
     if not args.quiet:
         print(run_line(sc.name, summary) + f" -> {args.out}")
     return traj.exit_code

@@ -25,7 +25,27 @@ def read_csv(path):
     return {name: data[:, k] for k, name in enumerate(header)}
 
 
-RUN_FILES = ("run.csv", "summary.json", "trajectory.png", "states.png", "observer.png")
+RUN_FILES = ("run.csv", "run.npz", "summary.json", "trajectory.png", "states.png",
+             "observer.png")
+LOG_FORMATS = ("csv", "npz")
+
+
+def write_npz(path, traj):
+    """The log as an uncompressed .npz: one float64 array per column of COLUMNS (exact, and
+    about ten times faster to write and read than the CSV)."""
+    np.savez(path, **{name: traj.data[:, k] for k, name in enumerate(COLUMNS)})
+
+
+def read_run(path):
+    """A run's log (run.csv or run.npz, or the directory holding one) as a dict
+    name -> array."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "run.npz" if (path / "run.npz").exists() else path / "run.csv"
+    if path.suffix == ".npz":
+        with np.load(path) as z:
+            return {name: z[name] for name in z.files}
+    return read_csv(path)
 
 
 def check_out_dir(out_dir, known=RUN_FILES, option="--out"):
@@ -73,17 +93,21 @@ def replace_dir(tmp, out):
         shutil.rmtree(old, ignore_errors=True)
 
 
-def write_run(out_dir, traj, summary_extra=None, plots=True):
+def write_run(out_dir, traj, summary_extra=None, plots=True, log_format="csv"):
     """Write run.csv, summary.json and (unless ``plots`` is False) the figures into a
     temporary directory beside ``out_dir``, then rename it into place (a rerun replaces all
-    of the previous files, stale figures included); return the summary dict."""
+    of the previous files, stale figures included); return the summary dict. ``log_format``:
+    "csv" (run.csv) or "npz" (run.npz, see ``write_npz``)."""
     import shutil
 
     out = check_out_dir(out_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
-        write_csv(tmp / "run.csv", traj)
+        if log_format == "npz":
+            write_npz(tmp / "run.npz", traj)
+        else:
+            write_csv(tmp / "run.csv", traj)
         summary = traj.summary()
         summary.update(summary_extra or {})
         write_json(tmp / "summary.json", summary)

@@ -373,7 +373,11 @@ def simulate(sc, seed=0, log_every=None, interruptible=False, stop=None):
         if text:
             warnings.warn(text, CurrentWarning, stacklevel=2)
     st = new_run_state(initial_state(sc, cfg), np.array([1.0, 0.0, 0.0, 0.0]))
-    chunks = []
+    # One buffer for the whole log, as large as the run could need (bounded at load by
+    # checks.check_log_size): pages the run never writes are never touched, so the memory
+    # used is the log's own size, and the log is a view of it (no copy at the end).
+    buf = np.empty((cfg.n_steps // cfg.log_every + 3, len(COLUMNS)))
+    row = 0
     slice_steps = FIRST_SLICE_STEPS
     start = time.perf_counter()
     with _SigintFlag(interruptible) as flag:
@@ -381,20 +385,17 @@ def simulate(sc, seed=0, log_every=None, interruptible=False, stop=None):
                 stop is not None and stop.is_set()):
             begin = time.perf_counter()
             step_end = int(st.counters[C_STEP]) + slice_steps
-            log = np.empty((slice_steps // cfg.log_every + 2, len(COLUMNS)))
-            n = advance(st, cfg, log, rng, step_end)
-            chunks.append(log[:n])
+            row += advance(st, cfg, buf[row:], rng, step_end)
             took = time.perf_counter() - begin
             # aim the next slice at SLICE_WALL_S, growing at most 8x at a time
             slice_steps = int(min(8 * slice_steps, max(FIRST_SLICE_STEPS,
                                   slice_steps * SLICE_WALL_S / max(took, 1e-6))))
     if st.counters[C_STATUS] == RUNNING:  # interrupted: log the last instant too
-        log = np.empty((1, len(COLUMNS)))
-        write_row(log, 0, int(st.counters[C_STEP]) * cfg.dt, st, cfg.target,
+        write_row(buf, row, int(st.counters[C_STEP]) * cfg.dt, st, cfg.target,
                   cfg.current_table, cfg.current_mode)
-        chunks.append(log)
+        row += 1
     wall = time.perf_counter() - start
-    data = np.concatenate(chunks) if chunks else np.empty((0, len(COLUMNS)))
+    data = buf[:row]
     return Trajectory(scenario=sc.name, data=data, end=int(st.counters[C_STATUS]),
                       steps=int(st.counters[C_STEP]), wall_time_s=wall,
                       stop_radius_m=sc.stop_radius, r_min_m=sc.r_min, final_state=st.X,
