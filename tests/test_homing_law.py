@@ -24,9 +24,9 @@ def random_unit(rng):
 
 def omega_d_and_rate(X, q_ref, cfg):
     R, e, d, rho, v_r, omega = sense(X, cfg.target, cfg.usbl)
-    v_c, vc_dot = law_current(0.0, X, R, omega, cfg.current_mode, cfg.current_table)
-    out = homing_law(d, rho, v_r, v_c, vc_dot, omega, R, X[13:16], q_ref, cfg.gains,
-                     cfg.veh_law, np.zeros(3), False)
+    v_c, c_rate, c_accel, guard = law_current(0.0, X, R, omega, e, cfg)
+    out = homing_law(d, rho, v_r, np.array(v_c), np.array(c_rate), np.array(c_accel), omega, R,
+                     X[13:16], q_ref, cfg.gains, cfg.veh_law, np.zeros(3), False, guard)
     return out[5], out[6], out[2]
 
 
@@ -97,8 +97,9 @@ def test_without_current_the_law_is_section_iv(rng):
         v = rng.normal(size=3)
         omega = rng.normal(size=3) * 0.1
         d2 = np.cross(d, random_unit(rng))
-        out = homing_law(d, rho, v, np.zeros(3), np.zeros(3), omega, np.eye(3), d2,
-                         np.array([1.0, 0, 0, 0]), cfg.gains, cfg.veh_law, np.zeros(3), False)
+        out = homing_law(d, rho, v, np.zeros(3), np.zeros(3), np.zeros(3), omega, np.eye(3), d2,
+                         np.array([1.0, 0, 0, 0]), cfg.gains, cfg.veh_law, np.zeros(3), False,
+                         False)
         omega_g, q, z = out[1], out[2], out[3]
         np.testing.assert_allclose(omega_g + omega, np.cross(v, d) / rho, atol=1e-13)
         np.testing.assert_allclose(quat_to_rotmat(q)[:, 0], d, atol=1e-12)
@@ -121,8 +122,9 @@ def test_estimate_guard_keeps_output_finite(rng):
         np.testing.assert_allclose(used, lim * Vd * v_c / np.linalg.norm(v_c), rtol=1e-12)
         assert abs(used_dot @ used) <= 1e-9 * np.linalg.norm(used_dot) * Vd
         out = homing_law(random_unit(rng), 100.0, np.array([1.5, 0.1, 0.0]), v_c, vc_dot,
-                         np.zeros(3), np.eye(3), random_unit(rng), np.array([1.0, 0, 0, 0]),
-                         cfg.gains, cfg.veh_law, np.zeros(3), False)
+                         np.zeros(3), np.zeros(3), np.eye(3), random_unit(rng),
+                         np.array([1.0, 0, 0, 0]), cfg.gains, cfg.veh_law, np.zeros(3), False,
+                         True)
         assert out[7] and np.all(np.isfinite(out[0])) and np.isfinite(out[4])
     # Below the limit nothing changes.
     v_c = np.array([0.5, 0.2, 0.0])

@@ -271,12 +271,12 @@ def test_accelerometer_option_is_remark_3(paper3):
     R = quat_to_rotmat(X[3:7])
     e = R.T @ (paper3.target_ned - X[0:3])
     args = (e / np.linalg.norm(e), np.linalg.norm(e), X[7:10], np.array([0.1, -0.3, 0.0]),
-            np.zeros(3), X[10:13], R, X[13:16], np.array([1.0, 0, 0, 0]), cfg.gains, cfg.veh_law)
-    model = homing_law(*args, np.zeros(3), False)
+            np.zeros(3), np.zeros(3), X[10:13], R, X[13:16], np.array([1.0, 0, 0, 0]), cfg.gains, cfg.veh_law)
+    model = homing_law(*args, np.zeros(3), False, True)
     accel = linear_acceleration(R, X[7:10], X[10:13], model[0][0], cfg.veh_law)
-    measured = homing_law(*args, accel, True)
+    measured = homing_law(*args, accel, True, True)
     np.testing.assert_allclose(measured[0], model[0], rtol=1e-12, atol=1e-9)
-    wrong = homing_law(*args, accel + [0.1, 0, 0], True)
+    wrong = homing_law(*args, accel + [0.1, 0, 0], True, True)
     assert np.max(np.abs(wrong[0] - model[0])) > 1.0
     sc = with_realism(paper3, use_accel=True, accel_sigma=0.01)
     assert simulate(sc, seed=0).reached

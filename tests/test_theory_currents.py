@@ -211,7 +211,7 @@ def test_series_current_is_interpolated_and_checked():
     sc = load_scenario(tomllib.loads(text))
     cfg = loop_config(sc)
     from usbl_homing.simulation import current_at
-    v, vdot = current_at(150.0, cfg.current_table)
+    v, vdot, _ = current_at(150.0, cfg.current_table)
     np.testing.assert_allclose(v, [0.15, -0.25, 0.25])
     np.testing.assert_allclose(vdot, [0.003, 0.005, -0.005])
     np.testing.assert_allclose(current_at(500.0, cfg.current_table)[0], [0.3, 0.0, 0.0])

@@ -14,6 +14,7 @@ from .observer import observer_derivative, observer_step
 from .sensors import predict_step
 from .rotations import cross, matTvec, quat_to_rotmat, rotate_vector
 from .runner import gain_arrays
+from .simulation import ESTIMATE_RATES
 from .usbl import estimate_position
 from .vehicle import ParameterError
 
@@ -27,7 +28,9 @@ class Measurement:
     ``range_m``: range from the array's acoustic centre; ``velocity_water_mps``: DVL
     water-track velocity v_r; ``angular_velocity_radps``: gyro ω; ``attitude_quat``:
     AHRS body-to-NED quaternion [w, x, y, z]; ``current_ned_mps``: the current, when the law
-    is told it ("known" mode)."""
+    is told it ("known" mode), with, for a current that varies, its first and second time
+    derivatives in NED ``current_rate_ned_mps2`` and ``current_accel_ned_mps3`` (zero when
+    not given: a current constant in NED)."""
 
     tdoa_s: np.ndarray
     range_m: float
@@ -35,6 +38,8 @@ class Measurement:
     angular_velocity_radps: np.ndarray
     attitude_quat: np.ndarray
     current_ned_mps: np.ndarray = None
+    current_rate_ned_mps2: np.ndarray = None
+    current_accel_ned_mps3: np.ndarray = None
 
 
 @dataclass(frozen=True)
@@ -53,21 +58,28 @@ class HomingController:
     """Sensor-based homing law (eqs. 6-13 / 20-22) with, optionally, the current observer (25).
 
     ``current``: "none" (Section IV), "known" (Section V-A: the measurement carries the
-    current) or "observer" (Sections V-B/C). The internal state is d2 (the free direction),
+    current) or "observer" (Sections V-B/C). ``estimate_rate`` (observer): the rate of v̂_c
+    fed to the law, "certainty-equivalence" (-S(ω)v̂_c) or "observer" (the whole rate of
+    (25)), as ``[observer] estimate_rate``. The internal state is d2 (the free direction),
     the quaternion-sign reference, and for the observer ê and v̂_c.
     """
 
     def __init__(self, gains, vehicle, array, current="none", k_obs=10.0,
-                 current_estimate0=None, free_direction="level"):
+                 current_estimate0=None, free_direction="level",
+                 estimate_rate="certainty-equivalence"):
         if current not in ("none", "known", "observer"):
             raise ParameterError("current", f"must be 'none', 'known' or 'observer', got "
                                             f"{current!r}")
+        if estimate_rate not in ESTIMATE_RATES:
+            raise ParameterError("estimate_rate", f"must be 'certainty-equivalence' or "
+                                                  f"'observer', got {estimate_rate!r}")
         if not k_obs > 0:
             raise ParameterError("k_obs", f"must be > 0, got {k_obs}")
         self.gains = gain_arrays(gains)
         self.vehicle = vehicle.arrays()
         self.usbl = array.arrays()
         self.current = current
+        self.estimate_rate = estimate_rate
         self.k_obs = float(k_obs)
         self._vc0 = np.zeros(3) if current_estimate0 is None else np.asarray(
             current_estimate0, float)
@@ -79,7 +91,7 @@ class HomingController:
     @classmethod
     def from_scenario(cls, sc):
         return cls(sc.gains, sc.law_vehicle, sc.array, sc.current_mode, sc.k_obs,
-                   sc.current_estimate0_body, sc.free_direction0)
+                   sc.current_estimate0_body, sc.free_direction0, sc.estimate_rate)
 
     def _inputs(self, m):
         R = quat_to_rotmat(np.asarray(m.attitude_quat, float))
@@ -100,32 +112,42 @@ class HomingController:
             d = e / rho
         if self.observer_state is None:
             self.observer_state = np.concatenate([e, self._vc0])
+        zero = np.zeros(3)
+        guard = self.current == "observer"
+        c_rate = c_accel = zero
         if self.current == "known":
             if m.current_ned_mps is None:
                 raise ParameterError("current_ned_mps", "required when current = 'known'")
             v_c = matTvec(R, np.asarray(m.current_ned_mps, float))
-            vc_dot = -cross(omega, v_c)
+            if m.current_rate_ned_mps2 is not None:
+                c_rate = matTvec(R, np.asarray(m.current_rate_ned_mps2, float))
+            if m.current_accel_ned_mps3 is not None:
+                c_accel = matTvec(R, np.asarray(m.current_accel_ned_mps3, float))
         elif self.current == "observer":
             v_c = self.observer_state[3:6].copy()
-            vc_dot = -cross(omega, v_c)  # certainty equivalence, eq. (27) with (65)
+            if self.estimate_rate == "observer" and fix:  # the rate of (25), as law_current
+                e_til = e - self.observer_state[0:3]
+                c_rate, c_accel = -e_til, self.k_obs * e_til
         else:
-            v_c = np.zeros(3)
-            vc_dot = np.zeros(3)
+            v_c = zero
         if self.d2 is None:  # first sample: d20 (see homing.initial_free_direction)
             if isinstance(self.free_direction, str):
                 Vd = self.gains.Vd
-                used = guard_current(v_c, vc_dot, Vd, self.gains.current_limit)[0]
+                used = v_c
+                if guard or np.linalg.norm(v_c) >= Vd:
+                    used = guard_current(v_c, zero, Vd, self.gains.current_limit)[0]
                 r1 = reference_velocity(d, used, Vd)[0] / Vd  # R_e's first column, (6)/(20)
                 self.d2 = initial_free_direction(r1, R, self.free_direction == "level")
             else:
                 self.d2 = np.asarray(self.free_direction, float).copy()
-        return e, d, rho, R, v_r, omega, v_c, vc_dot, fix
+        vc_rates = (c_rate, c_accel, guard)
+        return e, d, rho, R, v_r, omega, v_c, vc_rates, fix
 
     def _law(self, m):
-        e, d, rho, R, v_r, omega, v_c, vc_dot, fix = self._inputs(m)
+        e, d, rho, R, v_r, omega, v_c, (c_rate, c_accel, guard), fix = self._inputs(m)
         tau, omega_g, q, z, V2, _, _, guarded = homing_law(
-            d, rho, v_r, v_c, vc_dot, omega, R, self.d2, self.q_ref, self.gains, self.vehicle,
-            np.zeros(3), False)
+            d, rho, v_r, v_c, c_rate, c_accel, omega, R, self.d2, self.q_ref, self.gains,
+            self.vehicle, np.zeros(3), False, guard)
         cmd = Command(tau=tau, z=z, V2=float(V2), position_body_m=e, current_body_mps=v_c,
                       current_guarded=bool(guarded))
         return cmd, omega_g, q, e, v_r, omega, v_c, fix

@@ -21,8 +21,8 @@ from .rotations import (cross, dot3, matvec, minimal_rotation, norm3, quat_conti
                         quat_of_frame)
 from .vec3 import axpy
 
-# k1 (1/s), K2 (3x3, 1/s), K3 (3x3, 1/s), V_d (m/s), and the largest current speed the law
-# accepts, as a fraction of V_d (the estimate guard of Section V-C; see ``guard_current``).
+# k1 (1/s), K2 (3x3, 1/s), K3 (3x3, 1/s), V_d (m/s), and the largest estimated current speed
+# the law accepts, as a fraction of V_d (the estimate guard of Section V-C; ``guard_current``).
 GainArrays = namedtuple("GainArrays", ["k1", "K2", "K3", "Vd", "current_limit"])
 
 
@@ -85,21 +85,26 @@ def reference_velocity(d, v_c, Vd):
 
 
 @njit
-def _guard_current(v_c, vc_dot, Vd, limit):
+def _guard_current(v_c, c_rate, c_accel, Vd, limit):
+    """Tuple form of ``guard_current``, also scaling the second rate (approximately: the
+    guarded law is not exact anyway). Returns (v_c, c_rate, c_accel, guarded)."""
     n = V.norm(v_c)
     cap = limit * Vd
     if n <= cap:
-        return v_c, vc_dot, False
+        return v_c, c_rate, c_accel, False
     u = V.scale(1.0 / n, v_c)
-    radial = V.dot(u, vc_dot)
-    return V.scale(cap, u), V.scale(cap / n, axpy(-radial, u, vc_dot)), True
+    k = cap / n
+    return (V.scale(cap, u), V.scale(k, axpy(-V.dot(u, c_rate), u, c_rate)),
+            V.scale(k, axpy(-V.dot(u, c_accel), u, c_accel)), True)
 
 
 @njit
-def guard_current(v_c, vc_dot, Vd, limit):
-    """The current the law may use: if |v_c| > limit V_d (the law needs |v_c| < V_d, Appendix
-    G), scale it back onto that sphere and keep only the tangential part of its rate."""
-    a, b, g = _guard_current(V.tup(v_c), V.tup(vc_dot), Vd, limit)
+def guard_current(v_c, c_rate, Vd, limit):
+    """The estimate guard (Section V-C, eq. 27): the law needs |v_c| < V_d (Appendix G); an
+    estimate with |v̂_c| > limit V_d is scaled back onto that sphere, and its rate keeps only
+    the part tangent to it, scaled alike (the rate of the scaled vector). Returns
+    (v_c used, its rate, guarded). Rates as the law takes them: see ``law_core``."""
+    a, b, _, g = _guard_current(V.tup(v_c), V.tup(c_rate), (0.0, 0.0, 0.0), Vd, limit)
     return V.arr(a), V.arr(b), g
 
 
@@ -125,21 +130,29 @@ def initial_free_direction(d0, R, level):
 
 
 @njit
-def law_core(d, rho, v_r, v_c, vc_dot, omega, R, d2, q_ref, gains, veh, accel, use_accel):
+def law_core(d, rho, v_r, v_c, c_rate, c_accel, omega, R, d2, q_ref, gains, veh, accel,
+             use_accel, guard):
     """``homing_law`` on tuples (3-vectors, the 4-tuple q_ref), returning tuples: what the
     compiled loop calls, so that it allocates nothing."""
     Vd = gains.Vd
-    v_c, vc_dot, guarded = _guard_current(v_c, vc_dot, Vd, gains.current_limit)
+    guarded = False
+    if guard or V.norm(v_c) >= Vd:  # estimates; a known current only outside App. G's domain
+        v_c, c_rate, c_accel, guarded = _guard_current(v_c, c_rate, c_accel, Vd,
+                                                       gains.current_limit)
     v = V.add(v_r, v_c)  # velocity over ground, body frame
+    vc_dot = V.sub(c_rate, V.cross(omega, v_c))  # v̇_c = -S(ω)v_c + Rᵀċ, (65) generalised
 
-    # v_r^O (Sec. V-A, App. G) and the induced rotation ω_l, eq. (78).
+    # v_r^O (Sec. V-A, App. G) and the induced rotation ω_l: (78) generalised to a current
+    # that varies in NED (docs/theory-currents.md): ω_l = -(1/V_d²) v_r^O × P y with
+    # y = (|v_r^O + v_c|/ρ) v + Rᵀċ and P y = y - ((v_r^O)ᵀy / (v_r^O)ᵀd) d; Rᵀċ = 0 is (78).
     vro, s, c_perp = _reference_velocity(d, v_c, Vd)
     n = s + V.dot(d, v_c)  # |v_r^O + v_c|, as v_r^O + v_c = n d (62)
-    alpha = V.dot(vro, v) / s  # (v_r^O)ᵀ v / (v_r^O)ᵀ d, with (v_r^O)ᵀ d = s
-    w = axpy(-alpha, d, v)
-    kappa = n / (Vd * Vd * rho)
+    y = axpy(n / rho, v, c_rate)
+    beta = V.dot(vro, y) / s  # (v_r^O)ᵀ y / (v_r^O)ᵀ d, with (v_r^O)ᵀ d = s
+    w = axpy(-beta, d, y)  # P y
+    ivd2 = 1.0 / (Vd * Vd)
     vro_x_w = V.cross(vro, w)
-    omega_l = V.scale(-kappa, vro_x_w)
+    omega_l = V.scale(-ivd2, vro_x_w)
     omega_g = V.sub(omega_l, omega)
 
     # R_e from (6)/(20): first column v_r^O / V_d, second d2 projected and normalised.
@@ -176,11 +189,12 @@ def law_core(d, rho, v_r, v_c, vc_dot, omega, R, d2, q_ref, gains, veh, accel, u
     s_dot = -V.dot(c_perp, c_perp_dot) / s
     vro_dot = V.sub(V.add(V.scale(s_dot, d), V.scale(s, d_dot)), c_perp_dot)
     n_dot = s_dot + V.dot(d_dot, v_c) + V.dot(d, vc_dot)
-    alpha_dot = (V.dot(vro_dot, v) + V.dot(vro, v_dot)) / s - V.dot(vro, v) * s_dot / (s * s)
-    w_dot = V.sub(V.sub(v_dot, V.scale(alpha_dot, d)), V.scale(alpha, d_dot))
-    kappa_dot = n_dot / (Vd * Vd * rho) - n * rho_dot / (Vd * Vd * rho * rho)
-    omega_l_dot = V.sub(V.scale(-kappa_dot, vro_x_w),
-                        V.scale(kappa, V.add(V.cross(vro_dot, w), V.cross(vro, w_dot))))
+    c_rate_dot = V.sub(c_accel, V.cross(omega, c_rate))  # d/dt (Rᵀċ) = -S(ω)Rᵀċ + Rᵀc̈
+    y_dot = V.add(V.add(V.scale(n_dot / rho - n * rho_dot / (rho * rho), v),
+                        V.scale(n / rho, v_dot)), c_rate_dot)
+    beta_dot = (V.dot(vro_dot, y) + V.dot(vro, y_dot)) / s - V.dot(vro, y) * s_dot / (s * s)
+    w_dot = V.sub(V.sub(y_dot, V.scale(beta_dot, d)), V.scale(beta, d_dot))
+    omega_l_dot = V.scale(-ivd2, V.add(V.cross(vro_dot, w), V.cross(vro, w_dot)))
     z3_dot = V.scale(0.5, V.add(V.scale(q0, omega_g), V.cross(omega_g, z3)))  # (10)
     omega_d_dot = V.add(V.mv(gains.K2, z3_dot), omega_l_dot)
 
@@ -199,14 +213,19 @@ def law_core(d, rho, v_r, v_c, vc_dot, omega, R, d2, q_ref, gains, veh, accel, u
 
 
 @njit
-def homing_law(d, rho, v_r, v_c, vc_dot, omega, R, d2, q_ref, gains, veh, accel, use_accel):
+def homing_law(d, rho, v_r, v_c, c_rate, c_accel, omega, R, d2, q_ref, gains, veh, accel,
+               use_accel, guard):
     """Evaluate the law once.
 
     Measurements (body frame, SI): target direction ``d`` (unit) and range ``rho`` from the USBL,
-    water-relative velocity ``v_r`` (DVL), current ``v_c`` used by the law (zero, known, or the
-    observer's estimate) and its rate ``vc_dot``, angular velocity ``omega`` (gyro), attitude
-    ``R`` (AHRS, body to NED, for g_v and g_ω), and optionally the measured linear acceleration
+    water-relative velocity ``v_r`` (DVL), angular velocity ``omega`` (gyro), attitude ``R``
+    (AHRS, body to NED, for g_v and g_ω), and optionally the measured linear acceleration
     ``accel`` (used for v̇_r when ``use_accel``; else the model, Remark 3).
+    The current the law uses, in body axes: ``v_c`` = Rᵀc (zero, known, or the observer's
+    estimate) and the NED current's first and second time derivatives ``c_rate`` = Rᵀċ and
+    ``c_accel`` = Rᵀc̈ (zero for a current constant in NED, Section V; then v̇_c = -S(ω)v_c,
+    eq. 65). ``guard``: apply the estimate guard (``guard_current``) - for estimates; a known
+    current is used as given while |v_c| < V_d.
     Internal state: ``d2``, ``q_ref``. ``veh``: the law's (nominal) vehicle parameters.
 
     Returns ``(tau, omega_g, q, z, V2, omega_d, omega_d_dot, guarded)``: tau = [τ_u, τ_p, τ_q,
@@ -214,8 +233,9 @@ def homing_law(d, rho, v_r, v_c, vc_dot, omega, R, d2, q_ref, gains, veh, accel,
     (Vectors are tuples inside: see ``vec3``.)
     """
     tau, omega_g, q, z, V2, omega_d, omega_d_dot, guarded = law_core(
-        V.tup(d), rho, V.tup(v_r), V.tup(v_c), V.tup(vc_dot), V.tup(omega), R, V.tup(d2),
-        (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), gains, veh, V.tup(accel), use_accel)
+        V.tup(d), rho, V.tup(v_r), V.tup(v_c), V.tup(c_rate), V.tup(c_accel), V.tup(omega), R,
+        V.tup(d2), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), gains, veh, V.tup(accel),
+        use_accel, guard)
     tau_a, q_a, z_a = law_arrays(tau, q, z)
     return tau_a, V.arr(omega_g), q_a, z_a, V2, V.arr(omega_d), V.arr(omega_d_dot), guarded
 

@@ -9,8 +9,8 @@ import numpy as np
 
 from .homing import GainArrays, guard_current, initial_free_direction, reference_velocity
 from .rotations import matTvec, quat_normalize, rotmat_from_euler_zyx, rotmat_to_quat
-from .simulation import (COLUMNS, CURRENT_MODES, MODES, N_STATE, REACHED,
-                         STATUS_TEXT, LoopConfig, run_closed_loop)
+from .simulation import (COLUMNS, CURRENT_MODES, ESTIMATE_RATES, MODES, N_STATE, REACHED,
+                         STATUS_TEXT, LoopConfig, current_at, current_pieces, run_closed_loop)
 from .scenario import CurrentWarning, ScenarioError
 from .sensors import (M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED, M_PATH,
                       M_PEAK, M_DROPPED, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
@@ -73,14 +73,18 @@ def plant_vehicle(sc, rng):
 
 
 def loop_config(sc, rng=None, current_table=None, vehicle=None):
+    """The compiled loop's inputs. ``current_table``: the current's samples [t, v_n, v_e, v_d]
+    (``CurrentModel.table``; drawn from ``rng`` when not given), interpolated as the scenario
+    says into ``simulation.current_pieces``."""
     n_steps = int(np.ceil(sc.t_max / sc.dt - 1e-9))
     if current_table is None:
         current_table = sc.current.table(sc.t_max, rng)
     veh = sc.vehicle if vehicle is None else vehicle
     return LoopConfig(
         target=np.asarray(sc.target_ned, float),
-        current_table=np.ascontiguousarray(current_table, dtype=float),
-        current_mode=CURRENT_MODES[sc.current_mode], k_obs=float(sc.k_obs),
+        current_table=current_pieces(current_table, sc.current.interpolation),
+        current_mode=CURRENT_MODES[sc.current_mode],
+        estimate_rate=ESTIMATE_RATES[sc.estimate_rate], k_obs=float(sc.k_obs),
         gains=gain_arrays(sc.gains), veh_plant=veh.arrays(),
         veh_law=sc.law_vehicle.arrays(), usbl=sc.array.arrays(),
         usbl_true=true_array(sc).arrays(), sensors=sensor_config(sc), mode=MODES[sc.mode],
@@ -109,14 +113,16 @@ def initial_state(sc, cfg=None):
     e, d, rho = estimate_position(delta, rho_a, cfg.usbl)
     if isinstance(sc.free_direction0, str):
         # R_e's first column at t0: v_r^O / V_d (= d without a current), eqs. (6), (20).
-        if sc.current_mode == "known":
-            v_c0 = R0.T @ sc.current.table(0.0)[0, 1:4]
-        elif sc.current_mode == "observer":
+        Vd = sc.gains.desired_speed
+        if sc.current_mode == "known":  # used as given inside the law's domain (App. G)
+            v_c0 = R0.T @ _plain(current_at)(0.0, cfg.current_table)[0]
+            if np.linalg.norm(v_c0) >= Vd:
+                v_c0 = _plain(guard_current)(v_c0, np.zeros(3), Vd, sc.gains.current_limit)[0]
+        elif sc.current_mode == "observer":  # an estimate: guarded
             v_c0 = np.asarray(sc.current_estimate0_body, float)
+            v_c0 = _plain(guard_current)(v_c0, np.zeros(3), Vd, sc.gains.current_limit)[0]
         else:
             v_c0 = np.zeros(3)
-        Vd = sc.gains.desired_speed
-        v_c0 = _plain(guard_current)(v_c0, np.zeros(3), Vd, sc.gains.current_limit)[0]
         r1 = _plain(reference_velocity)(d, v_c0, Vd)[0] / Vd
         d2 = _plain(initial_free_direction)(r1, R0, sc.free_direction0 == "level")
     else:

@@ -174,7 +174,9 @@ class CurrentModel:
     Gauss-Markov process x with time constant τ and stationary standard deviation σ, sampled
     every T and interpolated linearly: x_{k+1} = e^{-T/τ} x_k + σ sqrt(1 - e^{-2T/τ}) w_k,
     x_0 ~ N(0, σ²), w_k ~ N(0, 1), drawn from the run's seeded generator. ``series``: the
-    user's samples (times_s, velocities_ned), interpolated linearly and held at the ends.
+    user's samples (times_s, velocities_ned), held at the ends. ``interpolation`` (series and
+    gauss-markov): ``linear`` or ``cubic`` (a C² clamped spline; see
+    ``simulation.current_pieces``).
     """
 
     model: str = "constant"
@@ -184,9 +186,10 @@ class CurrentModel:
     sample_period_s: float = 10.0
     times_s: np.ndarray = None
     velocities_ned: np.ndarray = None
+    interpolation: str = "linear"
 
     def table(self, t_max, rng=None):
-        """Rows [t, v_n, v_e, v_d] for ``simulation.current_at``."""
+        """The samples, rows [t, v_n, v_e, v_d] (``simulation.current_pieces`` interpolates)."""
         if self.model == "constant":
             return np.concatenate([[0.0], self.mean_ned])[None, :]
         if self.model == "series":
@@ -221,12 +224,14 @@ def _read_current(sec):
     mean = sec.vector("velocity_ned_mps", 3, default=[0.0, 0.0, 0.0])
     if model == "constant":
         return CurrentModel(model=model, mean_ned=mean)
+    interpolation = sec.choice("interpolation", ("linear", "cubic"), default="linear")
     if model == "gauss-markov":
         return CurrentModel(
             model=model, mean_ned=mean,
             time_constant_s=sec.number("time_constant_s", default=600.0, low=0.0, low_open=True),
             sigma_mps=sec.number("sigma_mps", default=0.1, low=0.0),
-            sample_period_s=sec.number("sample_period_s", default=10.0, low=0.0, low_open=True))
+            sample_period_s=sec.number("sample_period_s", default=10.0, low=0.0, low_open=True),
+            interpolation=interpolation)
     times = sec.raw("times_s")
     vels = sec.raw("velocities_ned_mps")
     try:
@@ -241,7 +246,36 @@ def _read_current(sec):
     if vels is None or vels.shape != (times.size, 3) or not np.all(np.isfinite(vels)):
         raise ScenarioError(f"current.velocities_ned_mps: must be {times.size} rows of "
                             "[v_n, v_e, v_d] (one per current.times_s)")
-    return CurrentModel(model=model, mean_ned=vels[0], times_s=times, velocities_ned=vels)
+    return CurrentModel(model=model, mean_ned=vels[0], times_s=times, velocities_ned=vels,
+                        interpolation=interpolation)
+
+
+def _near_limit_warning(current, current_mode, gains, speed_c, r_min):
+    """The text of a warning for a current at or above controller.current_limit V_d (and
+    below V_d, which is refused or warned separately), or None."""
+    Vd, limit = gains.desired_speed, gains.current_limit
+    if current.model == "series" and current.interpolation == "cubic":
+        from .simulation import current_pieces  # the spline may overshoot its samples
+        pieces = current_pieces(current.table(0.0), "cubic")
+        tau = np.linspace(0.0, 1.0, 33)[:, None]
+        h = np.diff(pieces[:, 0])[:, None]
+        for k in range(pieces.shape[0] - 1):
+            c = sum(pieces[k, 1 + 3 * j:4 + 3 * j][None, :] * (tau * h[k]) ** j
+                    for j in range(4))
+            speed_c = max(speed_c, float(np.max(np.linalg.norm(c, axis=1))))
+    if current_mode == "none" or current.model == "gauss-markov" or not (
+            limit * Vd <= speed_c < Vd):
+        return None
+    head = (f"current: |v_c| reaches {speed_c:.4g} m/s, at or above controller.current_limit "
+            f"x V_d = {limit * Vd:.4g} m/s")
+    tail = (f"the ground speed toward the target can fall to V_d - |v_c| = {Vd - speed_c:.3g} "
+            f"m/s; the theorems hold outside R_min = {r_min:.4g} m of (23)")
+    if current_mode == "known":
+        return (f"{head}: a known current is used as given (the guard is for estimates) and "
+                f"the law is defined while |v_c| < V_d = {Vd:g} m/s (Appendix G); {tail}")
+    return (f"{head}: the observer's estimate of it is scaled back to that speed by the "
+            f"estimate guard (eq. 27), so the law will not use the true current (raise "
+            f"controller.current_limit, < 1); {tail}")
 
 
 # ---------------------------------------------------------------- the scenario
@@ -469,6 +503,7 @@ class Scenario:
     realism: Realism
     random: dict  # name -> Distribution, what each run of a campaign draws
     source: dict  # the parsed TOML, as the user wrote it
+    estimate_rate: str = "certainty-equivalence"  # the v̂_c rate fed to the law, eq. (27)
 
     @property
     def control_steps(self):
@@ -643,6 +678,8 @@ def _build(data, default_name):
     obs = top.sub("observer")
     k_obs = obs.number("k_obs", default=10.0, low=0.0, low_open=True)
     vc_hat0 = obs.vector("initial_current_body_mps", 3, default=[0.0, 0.0, 0.0])
+    estimate_rate = obs.choice("estimate_rate", ("certainty-equivalence", "observer"),
+                               default="certainty-equivalence")
     obs.finish()
 
     sim = top.sub("simulation")
@@ -658,6 +695,9 @@ def _build(data, default_name):
     with_current = speed_c > 0.0 or current.model != "constant" or current_mode != "none"
     r_min = vehicle.r_min(Vd, with_current=with_current)
     condition = "(23)" if with_current else "(14)"
+    near = _near_limit_warning(current, current_mode, gains, speed_c, r_min)
+    if near:
+        warnings.warn(near, CurrentWarning, stacklevel=3)
     stop_raw = sim.raw("stop_radius_m", "r_min")
     if stop_raw == "r_min":
         stop_radius = r_min
@@ -696,4 +736,5 @@ def _build(data, default_name):
         k_obs=k_obs, current_estimate0_body=vc_hat0, mode=mode, dt=dt,
         control_period=control_period, t_max=t_max, stop_radius=stop_radius, r_min=r_min,
         log_every=log_every, realism=realism, random=random_spec, source=data,
+        estimate_rate=estimate_rate,
     )

@@ -39,6 +39,13 @@ CURRENT_KNOWN = 1  # the true current (Section V-A)
 CURRENT_OBSERVER = 2  # the observer's estimate (Sections V-B, V-C)
 CURRENT_MODES = {"none": CURRENT_NONE, "known": CURRENT_KNOWN, "observer": CURRENT_OBSERVER}
 
+# The rate of v̂_c fed to the law with the observer (eq. 27): the estimate treated as a current
+# constant in NED (certainty equivalence, v̂̇_c = -S(ω)v̂_c), or the whole rate of (25).
+RATE_CERTAINTY_EQUIVALENCE = 0
+RATE_OBSERVER = 1
+ESTIMATE_RATES = {"certainty-equivalence": RATE_CERTAINTY_EQUIVALENCE,
+                  "observer": RATE_OBSERVER}
+
 REACHED = 1
 TIME_OUT = 0
 NOT_FINITE = 2
@@ -62,25 +69,92 @@ N_COLUMNS = len(COLUMNS)
 COL = {name: k for k, name in enumerate(COLUMNS)}
 
 LoopConfig = namedtuple("LoopConfig", [
-    "target", "current_table", "current_mode", "k_obs", "gains", "veh_plant", "veh_law", "usbl",
+    "target", "current_table", "current_mode", "estimate_rate", "k_obs", "gains", "veh_plant", "veh_law", "usbl",
     "usbl_true", "sensors", "mode", "dt", "control_steps", "n_steps", "stop_radius",
     "log_every",
 ])
 
 
+def current_pieces(samples, interpolation="linear"):
+    """The current as a piecewise cubic in NED for the compiled loop, from samples
+    [t_k, v_n, v_e, v_d] (one row: a constant current). Row k holds [t_k, a0, a1, a2, a3]
+    (each a 3-vector) with v_c(t) = a0 + a1 τ + a2 τ² + a3 τ³, τ = t - t_k, on [t_k, t_k+1);
+    the last row holds the last sample, and the ends are held constant outside the samples.
+
+    ``linear``: a2 = a3 = 0 (v_c is C⁰, its rate jumps at the samples). ``cubic``: the C²
+    cubic spline through the samples with zero rate at the first and last one ("clamped"),
+    so that holding the end values keeps v_c C¹ over the whole time line (with a jump of
+    v̈_c at the two ends only). The spline's second derivatives m_k solve the tridiagonal
+    system h_{k-1} m_{k-1} + 2(h_{k-1} + h_k) m_k + h_k m_{k+1} = 6(δ_k - δ_{k-1}), δ_k the
+    slope of segment k, with δ_{-1} = δ_{N-1} = 0 (the clamped ends); solved in O(N) below."""
+    samples = np.asarray(samples, dtype=float)
+    t, y = samples[:, 0], samples[:, 1:4]
+    n = t.size
+    out = np.zeros((n, 13))
+    out[:, 0] = t
+    out[:, 1:4] = y
+    if n == 1:
+        return out
+    h = np.diff(t)
+    slope = np.diff(y, axis=0) / h[:, None]
+    if interpolation == "linear":
+        out[:-1, 4:7] = slope
+        return out
+    if interpolation != "cubic":
+        raise ValueError(f"interpolation: must be 'linear' or 'cubic', got {interpolation!r}")
+    # Tridiagonal system for m (n unknowns): sub a, diagonal b, super c, right-hand side r.
+    a = np.zeros(n)
+    b = np.zeros(n)
+    c = np.zeros(n)
+    a[1:] = h
+    c[:-1] = h
+    b[0] = 2.0 * h[0]
+    b[-1] = 2.0 * h[-1]
+    b[1:-1] = 2.0 * (h[:-1] + h[1:])
+    padded = np.vstack([np.zeros(3), slope, np.zeros(3)])
+    r = 6.0 * (padded[1:] - padded[:-1])
+    for k in range(1, n):  # Thomas algorithm (diagonally dominant: no pivoting needed)
+        f = a[k] / b[k - 1]
+        b[k] -= f * c[k - 1]
+        r[k] -= f * r[k - 1]
+    m = np.empty((n, 3))
+    m[-1] = r[-1] / b[-1]
+    for k in range(n - 2, -1, -1):
+        m[k] = (r[k] - c[k] * m[k + 1]) / b[k]
+    hh = h[:, None]
+    out[:-1, 4:7] = slope - hh * (2.0 * m[:-1] + m[1:]) / 6.0
+    out[:-1, 7:10] = 0.5 * m[:-1]
+    out[:-1, 10:13] = (m[1:] - m[:-1]) / (6.0 * hh)
+    return out
+
+
+@njit
+def current_derivatives(t, table):
+    """The current in NED at time t and its first two time derivatives (tuples), from the
+    piecewise cubic of ``current_pieces``; held constant outside the samples."""
+    n = table.shape[0]
+    if n == 1 or t < table[0, 0] or t >= table[n - 1, 0]:  # held: no rate
+        row = table[0] if (n == 1 or t < table[0, 0]) else table[n - 1]
+        return (row[1], row[2], row[3]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    k = np.searchsorted(table[:, 0], t, side="right") - 1  # right-continuous at the samples
+    tau = t - table[k, 0]
+    row = table[k]
+    c = (row[1] + tau * (row[4] + tau * (row[7] + tau * row[10])),
+         row[2] + tau * (row[5] + tau * (row[8] + tau * row[11])),
+         row[3] + tau * (row[6] + tau * (row[9] + tau * row[12])))
+    c_dot = (row[4] + tau * (2.0 * row[7] + 3.0 * tau * row[10]),
+             row[5] + tau * (2.0 * row[8] + 3.0 * tau * row[11]),
+             row[6] + tau * (2.0 * row[9] + 3.0 * tau * row[12]))
+    c_ddot = (2.0 * row[7] + 6.0 * tau * row[10], 2.0 * row[8] + 6.0 * tau * row[11],
+              2.0 * row[9] + 6.0 * tau * row[12])
+    return c, c_dot, c_ddot
+
+
 @njit
 def current_at(t, table):
-    """The current in NED at time t and its rate, from a table of rows [t, v_n, v_e, v_d]
-    interpolated linearly (one row: a constant current)."""
-    n = table.shape[0]
-    if n == 1 or t <= table[0, 0]:
-        return table[0, 1:4].copy(), np.zeros(3)
-    if t >= table[n - 1, 0]:
-        return table[n - 1, 1:4].copy(), np.zeros(3)
-    k = np.searchsorted(table[:, 0], t, side="right") - 1
-    h = table[k + 1, 0] - table[k, 0]
-    slope = (table[k + 1, 1:4] - table[k, 1:4]) / h
-    return table[k, 1:4] + (t - table[k, 0]) * slope, slope
+    """``current_derivatives`` as arrays: (v_c, v̇_c, v̈_c) in NED at time t."""
+    c, c_dot, c_ddot = current_derivatives(t, table)
+    return V.arr(c), V.arr(c_dot), V.arr(c_ddot)
 
 
 @njit
@@ -95,20 +169,25 @@ def sense(X, target, usbl):
 
 
 @njit
-def law_current(t, X, R, omega, current_mode, current_table):
-    """The current (body) the law uses and its rate, by ``current_mode``."""
-    if current_mode == CURRENT_KNOWN:
-        vc_ned, vc_ned_dot = current_at(t, current_table)
-        v_c = matTvec(R, vc_ned)
-        # (65) for a constant current, plus the rate of a time-varying one.
-        return v_c, -cross(omega, v_c) + matTvec(R, vc_ned_dot)
-    if current_mode == CURRENT_OBSERVER:
-        # Certainty equivalence (27): the law treats v̂_c as the constant current it
-        # estimates, so its rate is (65) with v̂_c; the observer's innovation term (noisy
-        # with real fixes) stays out of ω̇_d.
-        v_c = X[19:22].copy()
-        return v_c, -cross(omega, v_c)
-    return np.zeros(3), np.zeros(3)
+def law_current(t, X, R, omega, e, cfg):
+    """What the law is told of the current, by ``cfg.current_mode`` (body axes, tuples):
+    (v_c, Rᵀċ, Rᵀc̈, guard) - see ``homing.law_core``. ``e``: the target position the
+    observer is fed now (its innovation e - ê enters the rate of (25))."""
+    zero = (0.0, 0.0, 0.0)
+    if cfg.current_mode == CURRENT_KNOWN:  # Section V-A, and its rates when it varies
+        c, c_dot, c_ddot = current_derivatives(t, cfg.current_table)
+        return V.mtv(R, c), V.mtv(R, c_dot), V.mtv(R, c_ddot), False
+    if cfg.current_mode == CURRENT_OBSERVER:
+        v_c = (X[19], X[20], X[21])
+        if cfg.estimate_rate == RATE_OBSERVER:
+            # The whole rate of (25): v̂̇_c = -S(ω)v̂_c - ẽ, i.e. Rᵀċ = -ẽ; its own rate from
+            # (26) with the unknown ṽ_c taken as zero: d/dt(-ẽ) = [S(ω) + k_obs I] ẽ, i.e.
+            # Rᵀc̈ = k_obs ẽ (docs/theory-currents.md).
+            e_til = (e[0] - X[16], e[1] - X[17], e[2] - X[18])
+            return v_c, V.neg(e_til), V.scale(cfg.k_obs, e_til), True
+        # Certainty equivalence (27): v̂_c treated as the constant current it estimates.
+        return v_c, zero, zero, True
+    return zero, zero, zero, False
 
 
 @njit
@@ -116,10 +195,10 @@ def evaluate(t, X, q_ref, cfg):
     """Sensors, observer and law at X, and Ẋ of the continuous closed loop there: plant,
     ḋ2 = S(ω_g) d2 and the observer (25). Returns (Ẋ, tau, q, z, V2, rho)."""
     R, e, d, rho, v_r, omega = sense(X, cfg.target, cfg.usbl)
-    v_c, vc_dot = law_current(t, X, R, omega, cfg.current_mode, cfg.current_table)
+    v_c, c_rate, c_accel, guard = law_current(t, X, R, omega, e, cfg)
     tau, omega_g, q, z, V2, _, _, _ = homing_law(
-        d, rho, v_r, v_c, vc_dot, omega, R, X[13:16], q_ref, cfg.gains, cfg.veh_law,
-        np.zeros(3), False)
+        d, rho, v_r, V.arr(v_c), V.arr(c_rate), V.arr(c_accel), omega, R, X[13:16], q_ref,
+        cfg.gains, cfg.veh_law, np.zeros(3), False, guard)
     dX = np.zeros(N_STATE)
     vc = np.empty(3)
     current_into(t, cfg.current_table, vc)
@@ -153,9 +232,9 @@ def rk4_closed_loop(t, X, q_ref, dt, cfg, k1=None):
 def rk4_plant_inplace(x, tau, dt, veh, current_ned, work):
     """One RK4 step of the plant, in place, with the input held (zero-order hold); ``work``
     is a (5, 13) scratch array, so the hot loop allocates nothing, and the rates are inlined
-    at their one call site below. The current enters only ṗ, additively, so for a current
-    linear over the step its midpoint value gives exactly the RK4 result (callers pass
-    v_c(t + dt/2))."""
+    at their one call site below. The current enters only ṗ, additively, so one value,
+    RK4's weighted mean of it over the step, gives exactly the RK4 result (callers pass
+    ``current_step_mean``)."""
     M, a, J, b = veh.M, veh.Minv, veh.J, veh.Jinv
     lin, quad, r_B, W, B = veh.lin, veh.quad, veh.r_B, veh.W, veh.B
     acc, k, xt = work[0], work[1], work[4]
@@ -239,16 +318,10 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, cfg, rng):
     s = cfg.sensors
     T = cfg.control_steps * cfg.dt
     v_r, omega, R_m, accel = onboard_measurements(X, tau_prev, s, cfg.veh_plant, rng)
-    if cfg.current_mode == CURRENT_KNOWN:
-        vc_ned, vc_ned_dot = current_at(t, cfg.current_table)
-        v_c = matTvec(R_m, vc_ned)
-        vc_dot = -cross(omega, v_c) + matTvec(R_m, vc_ned_dot)
-    elif cfg.current_mode == CURRENT_OBSERVER:
+    if cfg.current_mode == CURRENT_OBSERVER:
         v_c = X[19:22].copy()
-        vc_dot = np.zeros(3)
     else:
-        v_c = np.zeros(3)
-        vc_dot = np.zeros(3)
+        v_c = V.arr(law_current(t, X, R_m, V.tup(omega), (0.0, 0.0, 0.0), cfg)[0])
 
     # The fix delivered since the last instant, brought forward to now (age t - t_fix).
     fresh = False
@@ -277,13 +350,13 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, cfg, rng):
                 metrics[M_GOOD_REJECTED] += 1
     rho = norm3(e_use)
     d = (e_use[0] / rho, e_use[1] / rho, e_use[2] / rho)
-    if cfg.current_mode == CURRENT_OBSERVER:
-        vc_dot = -cross(omega, v_c)  # certainty equivalence, as in law_current
-
+    # The observer's innovation this instant (zero without a fresh fix: no measurement).
+    e_obs = e_use if fresh else X[16:19]
+    vc_t, c_rate, c_accel, guard = law_current(t, X, R_m, V.tup(omega), e_obs, cfg)
     tau_t, omega_g, q_t, z_t, V2, _, _, _ = law_core(
-        d, rho, V.tup(v_r), V.tup(v_c), V.tup(vc_dot), V.tup(omega), R_m,
+        d, rho, V.tup(v_r), vc_t, c_rate, c_accel, V.tup(omega), R_m,
         (X[13], X[14], X[15]), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), cfg.gains,
-        cfg.veh_law, V.tup(accel), s.use_accel)
+        cfg.veh_law, V.tup(accel), s.use_accel, guard)
     tau, q, z = law_arrays(tau_t, q_t, z_t)
     flags = saturate_inplace(tau, s)
     d2 = rotate_tuple(V.scale(T, omega_g), (X[13], X[14], X[15]))  # d2 <- exp(S(ω_g) T) d2
@@ -338,18 +411,21 @@ def deliver(t, X, rho_ping, link, metrics, target, s, usbl, ut, rng):
 
 @njit
 def current_into(t, table, out):
-    """``current_at``'s value without allocating (for the plant step)."""
-    n = table.shape[0]
-    if n == 1 or t <= table[0, 0]:
-        k, f = 0, 0.0
-    elif t >= table[n - 1, 0]:
-        k, f = n - 1, 0.0
-    else:
-        k = np.searchsorted(table[:, 0], t, side="right") - 1
-        f = (t - table[k, 0]) / (table[k + 1, 0] - table[k, 0])
+    """``current_derivatives``' value without allocating (for the plant step)."""
+    c = current_derivatives(t, table)[0]
+    out[0], out[1], out[2] = c[0], c[1], c[2]
+
+
+@njit
+def current_step_mean(t, dt, table, out):
+    """The current's mean over a plant step as RK4 weighs it, (c(t) + 4 c(t + dt/2) +
+    c(t + dt)) / 6 (Simpson): the current enters only ṗ, additively, so this one value gives
+    RK4's exact result, and for a cubic within the step the exact integral."""
+    a = current_derivatives(t, table)[0]
+    b = current_derivatives(t + 0.5 * dt, table)[0]
+    c = current_derivatives(t + dt, table)[0]
     for i in range(3):
-        out[i] = table[k, 1 + i] if f == 0.0 else (
-            (1.0 - f) * table[k, 1 + i] + f * table[k + 1, 1 + i])
+        out[i] = (a[i] + 4.0 * b[i] + c[i]) / 6.0
 
 
 @njit
@@ -461,7 +537,7 @@ def run_sampled(X0, q_ref0, cfg, log, rng):
             return row, status, step, X, metrics
         p0, p1, p2 = x[0], x[1], x[2]
         if not constant_current:
-            current_into(t + 0.5 * dt, table, vc)
+            current_step_mean(t, dt, table, vc)
         rk4_plant_inplace(x, tau, dt, veh, vc, work)
         path += np.sqrt((x[0] - p0) ** 2 + (x[1] - p1) ** 2 + (x[2] - p2) ** 2)
         for i in range(4):
