@@ -167,3 +167,71 @@ def test_linear_series_is_exact_between_knots_only():
     assert min(jumps) > 1e-5, jumps  # the knots are visible: the identity breaks there
     print(f"linear series: max |z - App. E| between knots {inside:.2e}; jumps at knots "
           + ", ".join(f"{j:.2e}" for j in jumps))
+
+
+# ---------------------------------------------------------------- eq. (27): the estimate's rate
+
+def test_estimate_rate_key_is_checked():
+    text = preset_text("paper-2").replace("k_obs = 10.0", 'k_obs = 10.0\nestimate_rate = "fast"')
+    with pytest.raises(ScenarioError, match="observer.estimate_rate: must be one of"):
+        load_scenario(tomllib.loads(text))
+    assert load_scenario("paper-2").estimate_rate == "certainty-equivalence"  # the default
+
+
+def test_observer_rate_brings_the_noise_free_loop_closer_to_appendix_e():
+    """paper-2, first 300 s (the observer's transient): the whole rate of (25) accounts for
+    the estimate's motion in NED, certainty equivalence does not (measured: 9.8e-3 against
+    0.11; docs/theory-currents.md)."""
+    import dataclasses
+    errs = {}
+    for rate in ("certainty-equivalence", "observer"):
+        sc = dataclasses.replace(load_scenario("paper-2"), estimate_rate=rate, t_max=300.0)
+        errs[rate] = deviation_from_appendix_e(simulate(sc), sc.gains)
+    assert errs["observer"] < 0.2 * errs["certainty-equivalence"], errs
+    assert 1e-3 < errs["observer"] < 2e-2 and 0.05 < errs["certainty-equivalence"] < 0.2
+
+
+def user_loop(sc, n_control, fix_every):
+    """A user's own loop at the scenario's control period: the plant by RK4 between
+    instants, noise-free USBL fixes every ``fix_every`` instants, HomingController.step."""
+    from usbl_homing.controller import HomingController, Measurement
+    from usbl_homing.rotations import quat_to_rotmat
+    from usbl_homing.runner import initial_state
+    from usbl_homing.simulation import rk4_plant
+    from usbl_homing.usbl import measure
+    cfg = loop_config(sc)
+    ctl = HomingController.from_scenario(sc)
+    x = initial_state(sc, cfg)[0:13].copy()
+    vc = cfg.current_table[0, 1:4]
+    taus = []
+    for k in range(n_control):
+        fix = (None, None)
+        if k % fix_every == 0:
+            R = quat_to_rotmat(x[3:7])
+            fix = measure(R.T @ (sc.target_ned - x[0:3]), cfg.usbl)
+        cmd = ctl.step(Measurement(fix[0], fix[1], x[7:10], x[10:13], x[3:7], vc),
+                       sc.control_period)
+        taus.append(cmd.tau)
+        for _ in range(sc.control_steps):
+            x = rk4_plant(x, cmd.tau, sc.dt, cfg.veh_plant, vc)
+    return np.array(taus), x
+
+
+@pytest.mark.parametrize("rate", ["certainty-equivalence", "observer"])
+def test_step_api_estimate_rate_reproduces_the_sampled_simulator(rate):
+    """HomingController(estimate_rate=...) in a user's 100 Hz loop gives the simulator's
+    sampled run, with a fix every instant and every 5th. (At 10 Hz the "observer" rate
+    diverges at this range: docs/theory-currents.md.)"""
+    import dataclasses
+    from conftest import variant
+    for fix_every in (1, 5):
+        base = variant("paper-2", mode="sampled", control_period=0.01, t_max=10.0,
+                       log_every=1, estimate_rate=rate)
+        sc = dataclasses.replace(base, realism=dataclasses.replace(
+            base.realism, ping_period=0.01 * fix_every))
+        traj = simulate(sc)
+        assert traj["t"][-1] == pytest.approx(10.0) and np.all(np.isfinite(traj.data))
+        taus, x = user_loop(sc, 1000, fix_every=fix_every)
+        np.testing.assert_allclose(taus, traj.columns("tau_u", "tau_p", "tau_q", "tau_r")[:1000],
+                                   rtol=1e-9, atol=1e-8)
+        np.testing.assert_allclose(x, traj.final_state[0:13], rtol=1e-9, atol=1e-8)

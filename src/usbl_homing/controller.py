@@ -127,7 +127,7 @@ class HomingController:
             v_c = self.observer_state[3:6].copy()
             if self.estimate_rate == "observer" and fix:  # the rate of (25), as law_current
                 e_til = e - self.observer_state[0:3]
-                c_rate, c_accel = -e_til, self.k_obs * e_til
+                c_rate = -e_til
         else:
             v_c = zero
         if self.d2 is None:  # first sample: d20 (see homing.initial_free_direction)

@@ -180,11 +180,11 @@ def law_current(t, X, R, omega, e, cfg):
     if cfg.current_mode == CURRENT_OBSERVER:
         v_c = (X[19], X[20], X[21])
         if cfg.estimate_rate == RATE_OBSERVER:
-            # The whole rate of (25): v̂̇_c = -S(ω)v̂_c - ẽ, i.e. Rᵀċ = -ẽ; its own rate from
-            # (26) with the unknown ṽ_c taken as zero: d/dt(-ẽ) = [S(ω) + k_obs I] ẽ, i.e.
-            # Rᵀc̈ = k_obs ẽ (docs/theory-currents.md).
+            # The whole rate of (25): v̂̇_c = -S(ω)v̂_c - ẽ, i.e. Rᵀċ = -ẽ, with the innovation
+            # taken as constant in NED for ω̇_d (Rᵀc̈ = 0: by (26), d/dt(Rẽ) = -R(k_obs ẽ + ṽ_c)
+            # and ṽ_c ≈ -k_obs ẽ once ẽ follows ṽ_c; docs/theory-currents.md).
             e_til = (e[0] - X[16], e[1] - X[17], e[2] - X[18])
-            return v_c, V.neg(e_til), V.scale(cfg.k_obs, e_til), True
+            return v_c, V.neg(e_til), zero, True
         # Certainty equivalence (27): v̂_c treated as the constant current it estimates.
         return v_c, zero, zero, True
     return zero, zero, zero, False
