@@ -235,3 +235,37 @@ def test_step_api_estimate_rate_reproduces_the_sampled_simulator(rate):
         np.testing.assert_allclose(taus, traj.columns("tau_u", "tau_p", "tau_q", "tau_r")[:1000],
                                    rtol=1e-9, atol=1e-8)
         np.testing.assert_allclose(x, traj.final_state[0:13], rtol=1e-9, atol=1e-8)
+
+
+def test_gauss_markov_cubic_known_current_follows_appendix_e():
+    """Gauss-Markov samples (τ = 50 s, σ = 0.1 m/s, every 5 s) through the clamped spline:
+    a C² current whose rate reaches ~1e-2 m/s², and the loop follows Appendix E."""
+    text = preset_text("paper-2-known").replace(
+        "velocity_ned_mps = [0.0, -1.0, 0.0]   # constant in NED (Section V)",
+        'model = "gauss-markov"\ninterpolation = "cubic"\nvelocity_ned_mps = [0.0, -0.5, 0.0]\n'
+        "time_constant_s = 50.0\nsigma_mps = 0.1\nsample_period_s = 5.0").replace(
+        "t_max_s = 1500.0", "t_max_s = 300.0")
+    sc = load_scenario(tomllib.loads(text))
+    traj = simulate(sc, seed=3)
+    samples = sc.current.table(300.0, np.random.default_rng(np.random.SeedSequence(3)))
+    spline = CubicSpline(samples[:, 0], samples[:, 1:4], bc_type="clamped")
+    np.testing.assert_allclose(traj.columns("vc_n", "vc_e", "vc_d"), spline(traj["t"]),
+                               atol=1e-12)  # the run's own draw, splined as scipy does
+    assert np.max(np.linalg.norm(spline(traj["t"], 1), axis=1)) > 5e-3
+    err = deviation_from_appendix_e(traj, sc.gains)
+    assert err <= 1e-6, err
+
+
+def test_plant_step_mean_is_the_exact_integral_of_a_cubic(rng):
+    """Sampled mode: the current enters ṗ additively; RK4's weighted mean (Simpson) of a cubic
+    over a step inside one spline segment is its exact mean."""
+    from usbl_homing.simulation import current_step_mean
+    table = current_pieces(np.column_stack([TIMES, VELOCITIES]), "cubic")
+    out = np.empty(3)
+    for t in rng.uniform(0.0, 440.0, 100):
+        dt = 0.37
+        if np.any((np.asarray(TIMES) > t) & (np.asarray(TIMES) < t + dt)):
+            continue
+        current_step_mean(t, dt, table, out)
+        exact = (SPLINE.antiderivative()(t + dt) - SPLINE.antiderivative()(t)) / dt
+        np.testing.assert_allclose(out, exact, rtol=0, atol=1e-12)
