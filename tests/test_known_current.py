@@ -77,7 +77,8 @@ def test_known_current_at_095_vd_reaches_the_law_unchanged_and_follows_appendix_
     traj = simulate(sc)
     # the law used the true current, not a scaled-back one
     used = traj.columns("vc_hat_n", "vc_hat_e", "vc_hat_d")
-    np.testing.assert_array_equal(used, np.tile(FAST, (used.shape[0], 1)))
+    np.testing.assert_allclose(used, np.tile(FAST, (used.shape[0], 1)), rtol=0, atol=1e-12)
+    assert not np.any(traj["guarded"])
     # the vehicle really manoeuvres: its heading swings far from the line of sight
     assert np.ptp(traj["yaw"]) > np.deg2rad(30)
     err = deviation_from_appendix_e(traj, sc.gains)

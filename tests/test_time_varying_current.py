@@ -97,7 +97,8 @@ def test_cubic_known_current_in_the_step_api_is_the_simulator():
     cfg = loop_config(sc)
     X = initial_state(sc, cfg)
     t = 60.0
-    _, tau, _, z, _, _ = evaluate(t, X, np.array([1.0, 0, 0, 0]), cfg)
+    out = evaluate(t, X, np.array([1.0, 0, 0, 0]), cfg)
+    tau, z = out[1], out[3]
     ctl = HomingController.from_scenario(sc)
     ctl.d2 = X[13:16].copy()
     R = quat_to_rotmat(X[3:7])
