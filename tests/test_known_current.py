@@ -112,3 +112,21 @@ def test_the_guard_flag_separates_estimates_from_known_currents():
         assert np.max(np.abs(known[0] - est[0])) > 1e-6 * np.max(np.abs(known[0]))
         beyond = homing_law(*common, 1.5 * Vd * u, *rest, False)
         assert beyond[7] and np.all(np.isfinite(beyond[0]))
+
+
+def test_a_cubic_series_overshooting_its_samples_is_warned():
+    """Samples below current_limit V_d whose clamped spline goes above V_d between them:
+    the warning says so (and the law guards the current there, as the test above shows)."""
+    text = preset_text("paper-2-known").replace(
+        "velocity_ned_mps = [0.0, -1.0, 0.0]   # constant in NED (Section V)",
+        'model = "series"\ninterpolation = "cubic"\ntimes_s = [0.0, 10.0, 11.0, 30.0]\n'
+        "velocities_ned_mps = [[0.0, 0.0, 0.0], [1.75, 0.0, 0.0], [-1.75, 0.0, 0.0], "
+        "[0.0, 0.0, 0.0]]")
+    from scipy.interpolate import CubicSpline
+    spline = CubicSpline([0.0, 10.0, 11.0, 30.0], [0.0, 1.75, -1.75, 0.0], bc_type="clamped")
+    peak = np.max(np.abs(spline(np.linspace(0.0, 30.0, 30001))))
+    assert peak >= 2.0  # the overshoot is real
+    with pytest.warns(CurrentWarning, match=r"between samples.*V_d = 2 m/s") as rec:
+        load_scenario(tomllib.loads(text))
+    assert len(rec) == 1
+    assert f"{peak:.3g}"[:3] in str(rec[0].message)

@@ -270,3 +270,22 @@ def test_plant_step_mean_is_the_exact_integral_of_a_cubic(rng):
         current_step_mean(t, dt, table, out)
         exact = (SPLINE.antiderivative()(t + dt) - SPLINE.antiderivative()(t)) / dt
         np.testing.assert_allclose(out, exact, rtol=0, atol=1e-12)
+
+
+def test_step_api_refuses_a_bad_current_rate():
+    from usbl_homing.controller import HomingController, Measurement
+    from usbl_homing.usbl import measure
+    from usbl_homing.vehicle import ParameterError
+    sc = load_scenario("paper-2-known")
+    ctl = HomingController.from_scenario(sc)
+    e = np.array([300.0, 200.0, 100.0])
+    tdoa, rho = measure(e, loop_config(sc).usbl)
+    base = dict(tdoa_s=tdoa, range_m=rho, velocity_water_mps=np.zeros(3),
+                angular_velocity_radps=np.zeros(3), attitude_quat=np.array([1.0, 0, 0, 0]),
+                current_ned_mps=np.array([0.0, -1.0, 0.0]))
+    with pytest.raises(ParameterError, match="current_rate_ned_mps2"):
+        ctl.step(Measurement(**base, current_rate_ned_mps2=[0.0, np.nan, 0.0]), 0.1)
+    with pytest.raises(ParameterError, match="current_accel_ned_mps3"):
+        ctl.step(Measurement(**base, current_accel_ned_mps3=[0.0, 1.0]), 0.1)
+    with pytest.raises(ParameterError, match="estimate_rate"):
+        HomingController(sc.gains, sc.vehicle, sc.array, "observer", estimate_rate="fast")

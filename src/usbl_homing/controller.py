@@ -54,6 +54,17 @@ class Command:
     current_guarded: bool
 
 
+def _vector3(name, value):
+    """``value`` as a finite 3-vector, or a ParameterError naming ``name``."""
+    try:
+        x = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        x = None
+    if x is None or x.shape != (3,) or not np.all(np.isfinite(x)):
+        raise ParameterError(name, f"must be 3 finite numbers (NED), got {value!r}")
+    return x
+
+
 class HomingController:
     """Sensor-based homing law (eqs. 6-13 / 20-22) with, optionally, the current observer (25).
 
@@ -120,9 +131,10 @@ class HomingController:
                 raise ParameterError("current_ned_mps", "required when current = 'known'")
             v_c = matTvec(R, np.asarray(m.current_ned_mps, float))
             if m.current_rate_ned_mps2 is not None:
-                c_rate = matTvec(R, np.asarray(m.current_rate_ned_mps2, float))
+                c_rate = matTvec(R, _vector3("current_rate_ned_mps2", m.current_rate_ned_mps2))
             if m.current_accel_ned_mps3 is not None:
-                c_accel = matTvec(R, np.asarray(m.current_accel_ned_mps3, float))
+                c_accel = matTvec(R, _vector3("current_accel_ned_mps3",
+                                              m.current_accel_ned_mps3))
         elif self.current == "observer":
             v_c = self.observer_state[3:6].copy()
             if self.estimate_rate == "observer" and fix:  # the rate of (25), as law_current

@@ -541,23 +541,30 @@ def _read_current(sec, t_max):
 
 
 def _near_limit_warning(current, current_mode, gains, speed_c, r_min):
-    """The text of a warning for a current at or above controller.current_limit V_d (and
-    below V_d, which is refused or warned separately), or None."""
+    """The text of a warning for a current at or above controller.current_limit V_d (below
+    V_d: a constant one at V_d is refused, a series warned by ``speed_warning``), or None.
+    ``speed_c``: the largest sampled speed; a cubic spline is also checked between samples."""
     Vd, limit = gains.desired_speed, gains.current_limit
-    if current.model == "series" and current.interpolation == "cubic":
-        from .simulation import current_pieces  # the spline may overshoot its samples
-        pieces = current_pieces(current.table(0.0), "cubic")
-        tau = np.linspace(0.0, 1.0, 33)[:, None]
-        h = np.diff(pieces[:, 0])[:, None]
-        for k in range(pieces.shape[0] - 1):
-            c = sum(pieces[k, 1 + 3 * j:4 + 3 * j][None, :] * (tau * h[k]) ** j
-                    for j in range(4))
-            speed_c = max(speed_c, float(np.max(np.linalg.norm(c, axis=1))))
-    if current_mode == "none" or current.model == "gauss-markov" or not (
-            limit * Vd <= speed_c < Vd):
+    if speed_c >= Vd:  # refused, or already warned with its times
         return None
-    head = (f"current: |v_c| reaches {speed_c:.4g} m/s, at or above controller.current_limit "
-            f"x V_d = {limit * Vd:.4g} m/s")
+    between = ""
+    if current.model == "series" and current.interpolation == "cubic":
+        from .simulation import current_pieces
+        pieces = current_pieces(current.table(0.0), "cubic")
+        tau = np.linspace(0.0, 1.0, 33)[:, None] * np.diff(pieces[:, 0])[None, :]  # 33 x K
+        poly = [pieces[:-1, 1 + 3 * j:4 + 3 * j] for j in range(4)]  # K x 3 each
+        c = sum(poly[j][None, :, :] * tau[:, :, None] ** j for j in range(4))
+        spline_speed = float(np.max(np.linalg.norm(c, axis=2)))
+        if spline_speed > speed_c:
+            speed_c, between = spline_speed, " (the cubic spline, between samples)"
+    if current_mode == "none" or current.model == "gauss-markov" or speed_c < limit * Vd:
+        return None
+    head = (f"current: |v_c| reaches {speed_c:.4g} m/s{between}, at or above "
+            f"controller.current_limit x V_d = {limit * Vd:.4g} m/s")
+    if speed_c >= Vd:
+        return (f"{head} and V_d = {Vd:g} m/s (Appendix G): there the law scales the current "
+                f"it uses back to controller.current_limit x V_d; the theorems hold outside "
+                f"R_min = {r_min:.4g} m of (23) only while |v_c| < V_d")
     tail = (f"the ground speed toward the target can fall to V_d - |v_c| = {Vd - speed_c:.3g} "
             f"m/s; the theorems hold outside R_min = {r_min:.4g} m of (23)")
     if current_mode == "known":
