@@ -1,8 +1,10 @@
 """The homing law as a dynamical system: Section IV, eqs. (6)-(13), and Section V-A,
-eqs. (20)-(22) with the induced rotation ω_l of Appendix H.
+eqs. (20)-(22) with the induced rotation ω_l of Appendix H, generalised to a current that
+varies in NED (docs/theory-currents.md, (H7)-(H11)): the law takes the current's first and
+second NED derivatives, and with them follows Appendix E exactly for any C² known current.
 
 One law serves both sections: with a zero current, v_r^O = V_d d, R_e [1,0,0]ᵀ = d (eq. 6),
-ω_l = v × d / ρ (eq. 5) and (21)-(22) reduce to (11)-(13).
+ω_l = v × d / ρ (eq. 5) and (21)-(22) reduce to (11)-(13); with a constant current, ω_l is (78).
 
 Internal state: the free direction ``d2`` (after eq. 7), propagated by ḋ2 = S(ω_g) d2, and the
 quaternion ``q_ref`` that fixes the sign of the error quaternion (Remark 1): of q and -q we take
