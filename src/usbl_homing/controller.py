@@ -2,7 +2,10 @@
 vehicle): ``step(measurement, dt)`` in sampled form, ``derivative(measurement)`` in
 continuous-time form (python-control's I/O-system idea: output map and state derivative).
 
-The same compiled functions run inside the simulator; this module only holds the state.
+The same compiled functions run inside the simulator; this module only holds the state and
+checks every input in Python before any compiled code sees it (shapes, finiteness, ranges), so
+a wrong-length vector or a NaN is a ``ValueError`` naming the argument, never an
+out-of-bounds read, and a refused call leaves the controller's state as it was.
 """
 
 from dataclasses import dataclass
@@ -11,23 +14,73 @@ import numpy as np
 
 from .homing import guard_current, homing_law, initial_free_direction, reference_velocity
 from .observer import observer_derivative, observer_step
-from .sensors import predict_step
-from .rotations import cross, matTvec, quat_to_rotmat, rotate_vector
+from .sensors import no_sensor_noise, predict_step, saturate_inplace
+from .rotations import cross, matTvec, norm3, quat_to_rotmat, rotate_vector
 from .runner import gain_arrays
 from .usbl import estimate_position
 from .vehicle import ParameterError
 
+# A quaternion further than this from unit norm is refused (float32 sources pass).
+QUAT_NORM_TOLERANCE = 1e-6
+
+
+def _vector(name, value, n):
+    """``value`` as a finite float64 array of shape (n,), or a ValueError naming ``name``."""
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(name, f"must be {n} finite numbers, got {value!r}") from None
+    if a.shape != (n,):
+        raise ParameterError(name, f"must be {n} finite numbers, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ParameterError(name, f"must be finite, got {a.tolist()}")
+    return a
+
+
+def _positive(name, value):
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(name, f"must be a finite number > 0, got {value!r}") from None
+    if not (np.isfinite(x) and x > 0.0):
+        raise ParameterError(name, f"must be a finite number > 0, got {x}")
+    return x
+
+
+def _finite(name, value):
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(name, f"must be a finite number, got {value!r}") from None
+    if not np.isfinite(x):
+        raise ParameterError(name, f"must be a finite number, got {x}")
+    return x
+
+
+def direction_from_bearing_elevation(bearing_rad, elevation_rad):
+    """Unit direction in the array frame (axes parallel to the body's FRD axes) from a bearing
+    (about +z, from +x toward +y: starboard positive) and an elevation (from the x-y plane
+    toward +z: positive *below* the array on an FRD body):
+    d = [cos(el) cos(br), cos(el) sin(br), sin(el)]."""
+    br = _finite("bearing_rad", bearing_rad)
+    el = _finite("elevation_rad", elevation_rad)
+    if abs(el) > np.pi / 2:
+        raise ParameterError("elevation_rad", f"must be in [-pi/2, pi/2], got {el}")
+    return np.array([np.cos(el) * np.cos(br), np.cos(el) * np.sin(br), np.sin(el)])
+
 
 @dataclass(frozen=True)
 class Measurement:
-    """One sample of the onboard sensors (body frame, SI units).
+    """One sample of the onboard sensors (body frame FRD, SI units), checked on creation.
 
-    ``tdoa_s``: the M = N(N-1)/2 TDOA of Section III, pairs (1,2), (1,3), ..., (N-1,N), or
-    None when no USBL fix came this sample (the law then runs on the prediction ê);
-    ``range_m``: range from the array's acoustic centre; ``velocity_water_mps``: DVL
-    water-track velocity v_r; ``angular_velocity_radps``: gyro ω; ``attitude_quat``:
-    AHRS body-to-NED quaternion [w, x, y, z]; ``current_ned_mps``: the current, when the law
-    is told it ("known" mode)."""
+    The USBL part is one of: ``tdoa_s`` with ``range_m`` (the M = N(N-1)/2 TDOA of Section III,
+    pairs (1,2), (1,3), ..., (N-1,N), and the range from the array's acoustic centre), or
+    ``position_body_m`` (the fix e of eq. (24): the transponder about the body origin, as a
+    USBL's own solution gives it; see ``from_fix`` and the other constructors), or neither
+    (no fix this sample: the law then runs on its prediction ê).
+    ``velocity_water_mps``: DVL water-track velocity v_r; ``angular_velocity_radps``: gyro ω;
+    ``attitude_quat``: AHRS body-to-NED unit quaternion [w, x, y, z]; ``current_ned_mps``: the
+    current, when the law is told it ("known" mode)."""
 
     tdoa_s: np.ndarray
     range_m: float
@@ -35,18 +88,103 @@ class Measurement:
     angular_velocity_radps: np.ndarray
     attitude_quat: np.ndarray
     current_ned_mps: np.ndarray = None
+    position_body_m: np.ndarray = None
+
+    def __post_init__(self):
+        put = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
+        if self.tdoa_s is not None:
+            if self.position_body_m is not None:
+                raise ParameterError("position_body_m", "give either tdoa_s (with range_m) or "
+                                                        "position_body_m, not both")
+            try:
+                tdoa = np.array(self.tdoa_s, dtype=float)
+            except (TypeError, ValueError):
+                raise ParameterError("tdoa_s", "must be a vector of finite numbers") from None
+            if tdoa.ndim != 1 or tdoa.size == 0 or not np.all(np.isfinite(tdoa)):
+                raise ParameterError("tdoa_s", f"must be a vector of finite numbers, got "
+                                               f"shape {tdoa.shape}")
+            put("tdoa_s", tdoa)
+            put("range_m", _positive("range_m", self.range_m))
+        elif self.range_m is not None:
+            raise ParameterError("range_m", "given without tdoa_s (use position_body_m or "
+                                            "from_fix for a position fix)")
+        if self.position_body_m is not None:
+            e = _vector("position_body_m", self.position_body_m, 3)
+            if not np.linalg.norm(e) > 0.0:
+                raise ParameterError("position_body_m", "must be nonzero (the range must "
+                                                        "be > 0)")
+            put("position_body_m", e)
+        put("velocity_water_mps", _vector("velocity_water_mps", self.velocity_water_mps, 3))
+        put("angular_velocity_radps",
+            _vector("angular_velocity_radps", self.angular_velocity_radps, 3))
+        q = _vector("attitude_quat", self.attitude_quat, 4)
+        n = np.linalg.norm(q)
+        if abs(n - 1.0) > QUAT_NORM_TOLERANCE:
+            raise ParameterError("attitude_quat", f"must be a unit quaternion [w, x, y, z], "
+                                                  f"got norm {n:.9g}")
+        put("attitude_quat", q)
+        if self.current_ned_mps is not None:
+            put("current_ned_mps", _vector("current_ned_mps", self.current_ned_mps, 3))
+
+    @property
+    def has_fix(self):
+        return self.tdoa_s is not None or self.position_body_m is not None
+
+    @classmethod
+    def from_fix(cls, position_body_m, velocity_water_mps, angular_velocity_radps,
+                 attitude_quat, current_ned_mps=None):
+        """A sample with the USBL fix as a position: e of eq. (24), the transponder in the
+        body frame about the body origin (the array's lever arm already removed), m.
+        ``position_body_m=None``: no fix this sample."""
+        return cls(None, None, velocity_water_mps, angular_velocity_radps, attitude_quat,
+                   current_ned_mps, position_body_m)
+
+    @classmethod
+    def from_bearing_elevation(cls, bearing_rad, elevation_rad, range_m, velocity_water_mps,
+                               angular_velocity_radps, attitude_quat, *, mount_position_m,
+                               current_ned_mps=None):
+        """A sample from a USBL that outputs bearing, elevation and range in its own frame
+        (axes parallel to the body's; see ``direction_from_bearing_elevation``), the range
+        from the array's acoustic centre. ``mount_position_m``: where that centre sits in
+        the body frame (the lever arm, m); e = ρ_a d_a + mount (eq. 24 about the body
+        origin)."""
+        d_a = direction_from_bearing_elevation(bearing_rad, elevation_rad)
+        rho_a = _positive("range_m", range_m)
+        mount = _vector("mount_position_m", mount_position_m, 3)
+        return cls.from_fix(rho_a * d_a + mount, velocity_water_mps, angular_velocity_radps,
+                            attitude_quat, current_ned_mps)
+
+    @classmethod
+    def from_ned_fix(cls, target_position_ned_m, vehicle_position_ned_m, velocity_water_mps,
+                     angular_velocity_radps, attitude_quat, current_ned_mps=None):
+        """A sample from a USBL/INS that gives the transponder's and the vehicle's (body
+        origin's) positions in NED: e = Rᵀ (p_target - p_vehicle), R from the attitude."""
+        p_t = _vector("target_position_ned_m", target_position_ned_m, 3)
+        p_v = _vector("vehicle_position_ned_m", vehicle_position_ned_m, 3)
+        q = _vector("attitude_quat", attitude_quat, 4)
+        return cls.from_fix(quat_to_rotmat(q).T @ (p_t - p_v), velocity_water_mps,
+                            angular_velocity_radps, q, current_ned_mps)
 
 
 @dataclass(frozen=True)
 class Command:
-    """The law's output: ``tau = [τ_u (N), τ_p, τ_q, τ_r (N m)]``, error variables z and V2."""
+    """The law's output: ``tau = [τ_u (N), τ_p, τ_q, τ_r (N m)]`` (after the actuator limits,
+    if the controller has them), error variables z and V2. ``clipped``: per channel, whether
+    the limit clipped it; ``tau_law``: the law's value before clipping."""
 
     tau: np.ndarray
     z: np.ndarray
     V2: float
-    position_body_m: np.ndarray  # e of eq. (24)
+    position_body_m: np.ndarray  # e of eq. (24): the fix, or the prediction ê
     current_body_mps: np.ndarray  # the current the law used
     current_guarded: bool
+    fix_used: bool = True  # False: the law ran on its prediction (no fix this sample)
+    clipped: tuple = (False, False, False, False)
+    tau_law: np.ndarray = None
+
+    @property
+    def range_m(self):
+        return float(np.linalg.norm(self.position_body_m))
 
 
 class HomingController:
@@ -54,106 +192,170 @@ class HomingController:
 
     ``current``: "none" (Section IV), "known" (Section V-A: the measurement carries the
     current) or "observer" (Sections V-B/C). The internal state is d2 (the free direction),
-    the quaternion-sign reference, and for the observer ê and v̂_c.
+    the quaternion-sign reference, and ê with v̂_c (the observer's, or the prediction between
+    fixes). ``max_force_N`` / ``max_torque_Nm`` (optional): actuator limits; each channel of τ
+    is then clipped to ±limit (``Command.clipped`` says which were), as the simulator's
+    ``[actuators] saturation``. ``reset()`` returns to the state at construction.
     """
 
     def __init__(self, gains, vehicle, array, current="none", k_obs=10.0,
-                 current_estimate0=None, free_direction="level"):
+                 current_estimate0=None, free_direction="level", max_force_N=None,
+                 max_torque_Nm=None):
         if current not in ("none", "known", "observer"):
             raise ParameterError("current", f"must be 'none', 'known' or 'observer', got "
                                             f"{current!r}")
-        if not k_obs > 0:
-            raise ParameterError("k_obs", f"must be > 0, got {k_obs}")
+        self.k_obs = _positive("k_obs", k_obs)
         self.gains = gain_arrays(gains)
         self.vehicle = vehicle.arrays()
         self.usbl = array.arrays()
         self.current = current
-        self.k_obs = float(k_obs)
-        self._vc0 = np.zeros(3) if current_estimate0 is None else np.asarray(
-            current_estimate0, float)
-        self.free_direction = free_direction  # "level", "minimal-rotation" or a vector (d20)
+        self._vc0 = (np.zeros(3) if current_estimate0 is None
+                     else _vector("current_estimate0", current_estimate0, 3))
+        if isinstance(free_direction, str):
+            if free_direction not in ("level", "minimal-rotation"):
+                raise ParameterError("free_direction", f"must be 'level', 'minimal-rotation' "
+                                                       f"or 3 numbers, got {free_direction!r}")
+            self.free_direction = free_direction
+        else:
+            d20 = _vector("free_direction", free_direction, 3)
+            if not np.linalg.norm(d20) > 0:
+                raise ParameterError("free_direction", "must be nonzero")
+            self.free_direction = d20
+        self.limits = None
+        if max_force_N is not None or max_torque_Nm is not None:
+            f = np.inf if max_force_N is None else _positive("max_force_N", max_force_N)
+            t = np.full(3, np.inf) if max_torque_Nm is None else np.array(max_torque_Nm, float)
+            if t.shape != (3,) or np.any(np.isnan(t)) or np.any(t <= 0):
+                raise ParameterError("max_torque_Nm", f"must be 3 numbers > 0 (or inf), got "
+                                                      f"{np.asarray(max_torque_Nm).tolist()}")
+            self.limits = np.concatenate([[f], t])
+            self._saturation = no_sensor_noise(self.limits)._replace(saturate=True)
+        self.reset()
+
+    def reset(self):
+        """Forget every sample: the next ``step`` starts as the first one did."""
         self.d2 = None
         self.q_ref = np.array([1.0, 0.0, 0.0, 0.0])
         self.observer_state = None
 
     @classmethod
     def from_scenario(cls, sc):
+        """The controller a scenario's simulator runs (the law's nominal vehicle; the
+        actuator limits when ``[actuators] saturation = true``)."""
+        limits = {}
+        if sc.realism.saturation:
+            limits = dict(max_force_N=sc.vehicle.max_force_N,
+                          max_torque_Nm=sc.vehicle.max_torque_Nm)
         return cls(sc.gains, sc.law_vehicle, sc.array, sc.current_mode, sc.k_obs,
-                   sc.current_estimate0_body, sc.free_direction0)
+                   sc.current_estimate0_body, sc.free_direction0, **limits)
+
+    def measurement_from_bearing_elevation(self, bearing_rad, elevation_rad, range_m,
+                                           velocity_water_mps, angular_velocity_radps,
+                                           attitude_quat, current_ned_mps=None):
+        """``Measurement.from_bearing_elevation`` with this controller's array mount."""
+        return Measurement.from_bearing_elevation(
+            bearing_rad, elevation_rad, range_m, velocity_water_mps, angular_velocity_radps,
+            attitude_quat, mount_position_m=self.usbl.mount, current_ned_mps=current_ned_mps)
 
     def _inputs(self, m):
-        R = quat_to_rotmat(np.asarray(m.attitude_quat, float))
-        v_r = np.asarray(m.velocity_water_mps, float)
-        omega = np.asarray(m.angular_velocity_radps, float)
-        fix = m.tdoa_s is not None
-        if fix:
-            tdoa = np.asarray(m.tdoa_s, float)
-            if tdoa.shape != (self.usbl.H_R.shape[0],):
-                raise ParameterError("tdoa_s", f"must hold {self.usbl.H_R.shape[0]} TDOA for "
-                                               f"{self.usbl.receivers.shape[0]} receivers")
-            e, d, rho = estimate_position(tdoa, float(m.range_m), self.usbl)
+        """Everything the law needs from ``m`` and the state, and the state it starts from on
+        the first sample; nothing is stored here (so a refused sample changes nothing)."""
+        if not isinstance(m, Measurement):
+            raise ParameterError("measurement", f"must be a Measurement, got "
+                                                f"{type(m).__name__}")
+        R = quat_to_rotmat(m.attitude_quat)
+        v_r, omega = m.velocity_water_mps, m.angular_velocity_radps
+        if m.tdoa_s is not None:
+            n_pairs = self.usbl.H_R.shape[0]
+            if m.tdoa_s.shape != (n_pairs,):
+                raise ParameterError("tdoa_s", f"must hold {n_pairs} TDOA for "
+                                               f"{self.usbl.receivers.shape[0]} receivers, got "
+                                               f"{m.tdoa_s.size}")
+            e, d, rho = estimate_position(m.tdoa_s, m.range_m, self.usbl)
+        elif m.position_body_m is not None:
+            # (24) about the body origin; d and ρ as the TDOA form computes them.
+            e = m.position_body_m.copy()
+            rho = norm3(e)
+            d = e / rho
         elif self.observer_state is None:
-            raise ParameterError("tdoa_s", "the first measurement must carry a USBL fix")
+            raise ParameterError("measurement", "the first sample (after construction or "
+                                                "reset) must carry a USBL fix")
         else:  # between fixes: the prediction ê (dead reckoning or the observer's)
             e = self.observer_state[0:3].copy()
-            rho = float(np.linalg.norm(e))
+            rho = norm3(e)
             d = e / rho
-        if self.observer_state is None:
-            self.observer_state = np.concatenate([e, self._vc0])
+        obs0 = self.observer_state
+        if obs0 is None:
+            obs0 = np.concatenate([e, self._vc0])
         if self.current == "known":
             if m.current_ned_mps is None:
                 raise ParameterError("current_ned_mps", "required when current = 'known'")
-            v_c = matTvec(R, np.asarray(m.current_ned_mps, float))
+            v_c = matTvec(R, m.current_ned_mps)
             vc_dot = -cross(omega, v_c)
         elif self.current == "observer":
-            v_c = self.observer_state[3:6].copy()
+            v_c = obs0[3:6].copy()
             vc_dot = -cross(omega, v_c)  # certainty equivalence, eq. (27) with (65)
         else:
             v_c = np.zeros(3)
             vc_dot = np.zeros(3)
-        if self.d2 is None:  # first sample: d20 (see homing.initial_free_direction)
+        d2 = self.d2
+        if d2 is None:  # first sample: d20 (see homing.initial_free_direction)
             if isinstance(self.free_direction, str):
                 Vd = self.gains.Vd
                 used = guard_current(v_c, vc_dot, Vd, self.gains.current_limit)[0]
                 r1 = reference_velocity(d, used, Vd)[0] / Vd  # R_e's first column, (6)/(20)
-                self.d2 = initial_free_direction(r1, R, self.free_direction == "level")
+                d2 = initial_free_direction(r1, R, self.free_direction == "level")
             else:
-                self.d2 = np.asarray(self.free_direction, float).copy()
-        return e, d, rho, R, v_r, omega, v_c, vc_dot, fix
+                d2 = self.free_direction.copy()
+                if np.linalg.norm(np.cross(d2, d)) < 1e-6 * np.linalg.norm(d2):
+                    raise ParameterError("free_direction", "must not be parallel to the first "
+                                                           "fix's direction d(t0)")
+        return e, d, rho, R, v_r, omega, v_c, vc_dot, m.has_fix, obs0, d2
 
     def _law(self, m):
-        e, d, rho, R, v_r, omega, v_c, vc_dot, fix = self._inputs(m)
+        e, d, rho, R, v_r, omega, v_c, vc_dot, fix, obs0, d2 = self._inputs(m)
         tau, omega_g, q, z, V2, _, _, guarded = homing_law(
-            d, rho, v_r, v_c, vc_dot, omega, R, self.d2, self.q_ref, self.gains, self.vehicle,
+            d, rho, v_r, v_c, vc_dot, omega, R, d2, self.q_ref, self.gains, self.vehicle,
             np.zeros(3), False)
+        if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(omega_g))):
+            raise ParameterError("measurement", "the law's output is not finite for this "
+                                                "sample (inputs far outside their range?)")
+        tau_law = tau.copy()
+        clipped = (False, False, False, False)
+        if self.limits is not None:
+            clipped = tuple(bool(c) for c in saturate_inplace(tau, self._saturation))
         cmd = Command(tau=tau, z=z, V2=float(V2), position_body_m=e, current_body_mps=v_c,
-                      current_guarded=bool(guarded))
-        return cmd, omega_g, q, e, v_r, omega, v_c, fix
+                      current_guarded=bool(guarded), fix_used=fix, clipped=clipped,
+                      tau_law=tau_law)
+        return cmd, omega_g, q, e, v_r, omega, v_c, fix, obs0, d2
 
     def step(self, measurement, dt):
-        """The command for this sample; then the internal state is advanced over ``dt`` (s)
-        as the command is held: d2 <- exp(S(ω_g) dt) d2, and the observer (25) by RK4, or,
-        without a fix this sample (``tdoa_s=None``), the prediction ê by dead reckoning, as
-        the simulator's sampled mode does."""
-        cmd, omega_g, q, e, v_r, omega, v_c, fix = self._law(measurement)
-        self.d2 = rotate_vector(omega_g * dt, self.d2)
+        """The command for this sample; then the internal state is advanced over ``dt`` (s,
+        finite, > 0) as the command is held: d2 <- exp(S(ω_g) dt) d2, and the observer (25)
+        by RK4, or, without a fix this sample, the prediction ê by dead reckoning, as the
+        simulator's sampled mode does. A refused sample (ValueError) changes nothing."""
+        dt = _positive("dt", dt)
+        cmd, omega_g, q, e, v_r, omega, v_c, fix, obs0, d2 = self._law(measurement)
         if fix and self.current == "observer":
-            self.observer_state = observer_step(self.observer_state, e, v_r, omega,
-                                                self.k_obs, dt)
+            obs = observer_step(obs0, e, v_r, omega, self.k_obs, dt)
         elif fix:
-            self.observer_state = predict_step(e, v_r, omega, v_c, dt)
+            obs = predict_step(e, v_r, omega, v_c, dt)
         else:
-            self.observer_state = predict_step(self.observer_state, v_r, omega, v_c, dt)
+            obs = predict_step(obs0, v_r, omega, v_c, dt)
+        self.d2 = rotate_vector(omega_g * dt, d2)
+        self.observer_state = obs
         self.q_ref = q
         return cmd
 
     def derivative(self, measurement):
-        """Continuous-time form: (command, d/dt of [d2, ê, v̂_c]); the state is not changed."""
-        cmd, omega_g, q, e, v_r, omega, v_c, fix = self._law(measurement)
+        """Continuous-time form: (command, d/dt of [d2, ê, v̂_c]). Only the first call after
+        construction or reset stores the initial state (d20, ê(0) = e(0), v̂_c(0))."""
+        cmd, omega_g, q, e, v_r, omega, v_c, fix, obs0, d2 = self._law(measurement)
+        self.d2, self.observer_state = d2, obs0
         dstate = np.zeros(9)
-        dstate[0:3] = cross(omega_g, self.d2)
+        dstate[0:3] = cross(omega_g, d2)
         if self.current == "observer":
-            dstate[3:9] = observer_derivative(self.observer_state, e, v_r, omega, self.k_obs)
+            dstate[3:9] = observer_derivative(obs0, e, v_r, omega, self.k_obs)
         return cmd, dstate
 
 
@@ -162,31 +364,36 @@ class CurrentObserver:
     (sampled, inputs held over dt) and ``derivative(e, v_r, ω)`` (continuous-time form).
     ``e`` is the target position in the body frame (eq. 24), ``v_r`` the DVL water-relative
     velocity, ``ω`` the gyro rate. State: [ê, v̂_c], initialised with ê(0) = e(0) and
-    v̂_c(0) = ``current_estimate0`` (zero by default)."""
+    v̂_c(0) = ``current_estimate0`` (zero by default). Inputs are checked as in
+    ``Measurement``."""
 
     def __init__(self, k_obs=10.0, current_estimate0=None):
-        if not (np.isfinite(k_obs) and k_obs > 0):
-            raise ParameterError("k_obs", f"must be > 0 (Theorem 2), got {k_obs}")
-        self.k_obs = float(k_obs)
-        self._vc0 = np.zeros(3) if current_estimate0 is None else np.asarray(
-            current_estimate0, float)
+        self.k_obs = _positive("k_obs", k_obs)
+        self._vc0 = (np.zeros(3) if current_estimate0 is None
+                     else _vector("current_estimate0", current_estimate0, 3))
         self.state = None
 
-    def _init(self, e):
-        if self.state is None:
-            self.state = np.concatenate([np.asarray(e, float), self._vc0])
+    def reset(self):
+        self.state = None
 
     @property
     def current_body(self):
         return None if self.state is None else self.state[3:6].copy()
 
+    def _checked(self, e, v_r, omega):
+        e = _vector("e", e, 3)
+        v_r = _vector("v_r", v_r, 3)
+        omega = _vector("omega", omega, 3)
+        state = self.state if self.state is not None else np.concatenate([e, self._vc0])
+        return state, e, v_r, omega
+
     def derivative(self, e, v_r, omega):
-        self._init(e)
-        return observer_derivative(self.state, np.asarray(e, float), np.asarray(v_r, float),
-                                   np.asarray(omega, float), self.k_obs)
+        state, e, v_r, omega = self._checked(e, v_r, omega)
+        self.state = state
+        return observer_derivative(state, e, v_r, omega, self.k_obs)
 
     def step(self, e, v_r, omega, dt):
-        self._init(e)
-        self.state = observer_step(self.state, np.asarray(e, float), np.asarray(v_r, float),
-                                   np.asarray(omega, float), self.k_obs, dt)
+        dt = _positive("dt", dt)
+        state, e, v_r, omega = self._checked(e, v_r, omega)
+        self.state = observer_step(state, e, v_r, omega, self.k_obs, dt)
         return self.current_body
