@@ -3,6 +3,7 @@
 import argparse
 import sys
 
+from .interop import commands as _interop
 from .scenario import ScenarioError, load_scenario, preset_text, scenario_presets
 
 
@@ -41,6 +42,7 @@ def _parser():
                       help="runs per Dask task (default: automatic)")
     camp.add_argument("--no-plots", action="store_true")
     camp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _interop.add_parsers(sub)
     return p
 
 
@@ -113,6 +115,8 @@ def main(argv=None):
             return _cmd_run(args)
         if args.command == "campaign":
             return _cmd_campaign(args)
+        if args.command in _interop.COMMANDS:
+            return _interop.dispatch(args)
     except ScenarioError as exc:
         print(f"usbl-homing: error: {exc}", file=sys.stderr)
         return 2

@@ -80,7 +80,8 @@ class Measurement:
     (no fix this sample: the law then runs on its prediction ê).
     ``velocity_water_mps``: DVL water-track velocity v_r; ``angular_velocity_radps``: gyro ω;
     ``attitude_quat``: AHRS body-to-NED unit quaternion [w, x, y, z]; ``current_ned_mps``: the
-    current, when the law is told it ("known" mode)."""
+    current, when the law is told it ("known" mode); ``fix_age_s``: how long before this
+    sample the fix was taken (s, >= 0; the law brings it forward, as the simulator does)."""
 
     tdoa_s: np.ndarray
     range_m: float
@@ -89,6 +90,7 @@ class Measurement:
     attitude_quat: np.ndarray
     current_ned_mps: np.ndarray = None
     position_body_m: np.ndarray = None
+    fix_age_s: float = 0.0
 
     def __post_init__(self):
         put = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
@@ -125,6 +127,10 @@ class Measurement:
         put("attitude_quat", q)
         if self.current_ned_mps is not None:
             put("current_ned_mps", _vector("current_ned_mps", self.current_ned_mps, 3))
+        age = _finite("fix_age_s", self.fix_age_s)
+        if age < 0.0:
+            raise ParameterError("fix_age_s", f"must be >= 0 s, got {age}")
+        put("fix_age_s", age)
 
     @property
     def has_fix(self):
@@ -132,12 +138,12 @@ class Measurement:
 
     @classmethod
     def from_fix(cls, position_body_m, velocity_water_mps, angular_velocity_radps,
-                 attitude_quat, current_ned_mps=None):
+                 attitude_quat, current_ned_mps=None, fix_age_s=0.0):
         """A sample with the USBL fix as a position: e of eq. (24), the transponder in the
         body frame about the body origin (the array's lever arm already removed), m.
         ``position_body_m=None``: no fix this sample."""
         return cls(None, None, velocity_water_mps, angular_velocity_radps, attitude_quat,
-                   current_ned_mps, position_body_m)
+                   current_ned_mps, position_body_m, fix_age_s)
 
     @classmethod
     def from_bearing_elevation(cls, bearing_rad, elevation_rad, range_m, velocity_water_mps,
@@ -298,6 +304,14 @@ class HomingController:
         else:
             v_c = np.zeros(3)
             vc_dot = np.zeros(3)
+        if m.has_fix and m.fix_age_s > 0.0:
+            # The fix brought forward to now by ė = -v_r - v_c - S(ω)e (24), as the
+            # simulator's sampled mode does with a late reply.
+            e = e + m.fix_age_s * (-v_r - v_c - cross(omega, e))
+            rho = norm3(e)
+            d = e / rho
+            if self.observer_state is None:
+                obs0 = np.concatenate([e, self._vc0])
         d2 = self.d2
         if d2 is None:  # first sample: d20 (see homing.initial_free_direction)
             if isinstance(self.free_direction, str):

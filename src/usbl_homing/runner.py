@@ -164,6 +164,16 @@ class Trajectory:
     def columns(self, *names):
         return np.column_stack([self[n] for n in names])
 
+    def to_pandas(self):
+        """The log as a ``pandas.DataFrame``, one column per name of ``COLUMNS``, indexed by
+        ``t`` (s). Needs the optional extra: ``pip install 'usbl-homing[pandas]'``."""
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("Trajectory.to_pandas needs pandas: pip install "
+                              "'usbl-homing[pandas]'") from None
+        return pd.DataFrame(self.data, columns=list(COLUMNS)).set_index("t", drop=False)
+
     def summary(self):
         """Everything a run is judged by (SI units). Fix counts are of USBL fixes: pings sent,
         dropped, received, used by the law, rejected by the gate."""
@@ -227,10 +237,24 @@ def draw_random(sc, rng):
 
 
 def simulate(sc, seed=0, log_every=None):
-    """Run a validated Scenario to the stop radius or t_max. Everything random in the run
-    (the [random] draws, a Gauss-Markov current, the drawn parameters, every noise sample)
-    comes from one generator seeded by ``seed``, in that order. ``log_every`` overrides the
-    scenario's logging decimation (plant steps per row)."""
+    """Run a validated Scenario to the stop radius or t_max; the whole loop is one compiled
+    kernel (paper-1: well under a second once compiled), so it suits sweeps in a notebook.
+
+    ``sc``: a ``Scenario`` from ``scenario.load_scenario(name_or_path)`` (change fields with
+    ``dataclasses.replace``). ``seed``: everything random in the run (the [random] draws, a
+    Gauss-Markov current, the drawn parameters, every noise sample) comes from one generator
+    seeded by it, in that order; the same seed gives the same run. ``log_every`` overrides the
+    scenario's logging decimation (plant steps per row).
+
+    Returns a ``Trajectory``: ``traj["x"]`` (any name of ``simulation.COLUMNS``),
+    ``traj.columns(...)``, ``traj.summary()`` (the metrics of summary.json),
+    ``traj.to_pandas()``, ``traj.final_state``. Example::
+
+        from usbl_homing.scenario import load_scenario
+        from usbl_homing.runner import simulate
+        traj = simulate(load_scenario("paper-1"))
+        print(traj.summary()["time_to_reach_s"], traj["rho"][-1])
+    """
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     sc, drawn = draw_random(sc, rng)
     if log_every is not None:

@@ -1,0 +1,264 @@
+"""Recorded sensor data through the step API: what the law would have commanded.
+
+Inputs (a small TOML, see ``read_topics``) arrive at their own rates and with gaps. The law
+runs at the scenario's control period on the latest sample of each input, as the simulator's
+sampled mode does: a fix newer than the last instant is used (brought forward by its age,
+eq. 24 kinematics), otherwise the law runs on its prediction ê. A DVL or IMU sample that is
+missing or older than its ``max_age_s`` is reported and that instant gets no command (nothing
+is invented); the controller restarts (``reset``) at the next instant with a fresh fix.
+"""
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from ..controller import HomingController, Measurement
+from ..rotations import quat_to_rotmat
+from ..scenario import ScenarioError
+from .rosbag import read_messages, stamp_ns
+
+# input -> {type: extractor}; every extractor returns a float vector.
+POINT = "geometry_msgs/msg/PointStamped"
+MULTIARRAY = "std_msgs/msg/Float64MultiArray"
+TWIST = "geometry_msgs/msg/TwistStamped"
+IMU = "sensor_msgs/msg/Imu"
+VECTOR = "geometry_msgs/msg/Vector3Stamped"
+WRENCH = "geometry_msgs/msg/WrenchStamped"
+
+
+def _xyz(v):
+    return [v.x, v.y, v.z]
+
+
+EXTRACT = {
+    "fix": {POINT: lambda m: _xyz(m.point),
+            MULTIARRAY: lambda m: list(m.data[:3])},  # [bearing_rad, elevation_rad, range_m]
+    "dvl": {TWIST: lambda m: _xyz(m.twist.linear)},
+    "imu": {IMU: lambda m: [m.orientation.w, m.orientation.x, m.orientation.y,
+                            m.orientation.z] + _xyz(m.angular_velocity)},
+    "current": {VECTOR: lambda m: _xyz(m.vector)},
+    "recorded_command": {WRENCH: lambda m: [m.wrench.force.x] + _xyz(m.wrench.torque)},
+}
+REQUIRED = ("fix", "dvl", "imu")
+DEFAULT_MAX_AGE_S = {"fix": 10.0, "dvl": 1.0, "imu": 1.0, "current": 60.0,
+                     "recorded_command": 1.0}
+KEYS = ("topic", "type", "max_age_s", "frame")
+
+
+def read_topics(path):
+    """The replay's topic map: one table per input, ``topic`` and ``type`` (one of EXTRACT's),
+    optional ``max_age_s``; ``[fix] frame`` = "body" (e about the body origin, default) or
+    "array" (about the array's acoustic centre: the scenario's mount is added). Tables:
+    fix, dvl, imu (required), current (NED; needed when the scenario's law is told the
+    current), recorded_command (copied beside the law's)."""
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except OSError as exc:
+        raise ScenarioError(f"--topics: cannot read {path}: {exc.strerror}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"--topics: {path}: not valid TOML: {exc}") from None
+    out = {}
+    for name, table in data.items():
+        if name not in EXTRACT:
+            raise ScenarioError(f"{name}: unknown input; allowed: {', '.join(EXTRACT)}")
+        if not isinstance(table, dict):
+            raise ScenarioError(f"{name}: must be a table with topic and type")
+        for key in table:
+            if key not in KEYS or (key == "frame" and name != "fix"):
+                raise ScenarioError(f"{name}.{key}: unknown key")
+        if not isinstance(table.get("topic"), str) or not table["topic"].startswith("/"):
+            raise ScenarioError(f"{name}.topic: must be a topic name starting with '/'")
+        kind = table.get("type")
+        if kind not in EXTRACT[name]:
+            raise ScenarioError(f"{name}.type: must be one of {', '.join(EXTRACT[name])}, got "
+                                f"{kind!r}")
+        age = table.get("max_age_s", DEFAULT_MAX_AGE_S[name])
+        if isinstance(age, bool) or not isinstance(age, (int, float)) or not (
+                np.isfinite(age) and age > 0):
+            raise ScenarioError(f"{name}.max_age_s: must be a number > 0 (s), got {age!r}")
+        frame = table.get("frame", "body")
+        if frame not in ("body", "array"):
+            raise ScenarioError(f"fix.frame: must be 'body' or 'array', got {frame!r}")
+        out[name] = {"topic": table["topic"], "type": kind, "max_age_s": float(age),
+                     "frame": frame}
+    for name in REQUIRED:
+        if name not in out:
+            raise ScenarioError(f"{name}: missing table (topic and type of the {name} input)")
+    return out
+
+
+class _Stream:
+    """One input's samples, sorted by header stamp (ns)."""
+
+    def __init__(self, name, spec, msgtype, records):
+        if msgtype != spec["type"]:
+            raise ScenarioError(f"{name}.type: the bag's {spec['topic']} is {msgtype}, not "
+                                f"{spec['type']}")
+        get = EXTRACT[name][spec["type"]]
+        rows = sorted((stamp_ns(m), get(m)) for _, m in records)
+        self.name = name
+        self.stamps = np.array([r[0] for r in rows], dtype=np.int64)
+        self.values = np.array([r[1] for r in rows], dtype=float).reshape(len(rows), -1)
+        self.max_age_ns = int(round(spec["max_age_s"] * 1e9))
+
+    def latest(self, ns):
+        """Index of the newest sample stamped at or before ``ns`` (-1: none yet)."""
+        return int(np.searchsorted(self.stamps, ns, side="right")) - 1
+
+
+def replay(bag, topics, sc):
+    """Run scenario ``sc``'s law over the recorded inputs ``topics`` (from ``read_topics``)
+    in ``bag``. Returns (rows, summary): one dict per control instant and the counts."""
+    streams = {}
+    try:
+        recorded = read_messages(bag, {s["topic"] for s in topics.values()})
+    except FileNotFoundError as exc:
+        raise ScenarioError(f"BAG: {bag} is not a rosbag2 directory ({exc})") from None
+    for name, spec in topics.items():
+        if spec["topic"] not in recorded:
+            raise ScenarioError(f"{name}.topic: {spec['topic']} is not in the bag")
+        msgtype, records = recorded[spec["topic"]]
+        streams[name] = _Stream(name, spec, msgtype, records)
+    if sc.current_mode == "known" and "current" not in streams:
+        raise ScenarioError("current: the scenario's law is told the current "
+                            "(controller.current = 'known'); map a current topic")
+    for name in REQUIRED:
+        if streams[name].stamps.size == 0:
+            raise ScenarioError(f"{name}.topic: {topics[name]['topic']} has no messages")
+    period_ns = int(round(sc.control_period * 1e9))
+    start = min(int(streams[n].stamps[0]) for n in REQUIRED)
+    end = max(int(streams[n].stamps[-1]) for n in REQUIRED)
+    ctl = HomingController.from_scenario(sc)
+    mount = np.asarray(sc.array.mount_m, float)
+    fix_mode = topics["fix"]["type"]
+    fix_in_array = topics["fix"]["frame"] == "array"
+    rows = []
+    counts = {"instants": 0, "commanded": 0, "restarts": 0, "fixes_used": 0,
+              "missing": {}, "stale": {}}
+    last_fix = -1
+    running = False
+    arrival = None
+    k = 0
+    while start + k * period_ns <= end:
+        ns = start + k * period_ns
+        k += 1
+        counts["instants"] += 1
+        row = {"t": ns * 1e-9}
+        idx, problems = {}, []
+        for name, st in streams.items():
+            i = st.latest(ns)
+            idx[name] = i
+            age = (ns - int(st.stamps[i])) * 1e-9 if i >= 0 else None
+            if name != "recorded_command":
+                row[f"{name}_age_s"] = age
+            if i < 0:
+                if name != "recorded_command":
+                    problems.append(f"missing:{name}")
+            elif ns - st.stamps[i] > st.max_age_ns and name != "recorded_command":
+                problems.append(f"stale:{name}")
+        fresh = idx["fix"] > last_fix
+        # a missing fix, DVL or IMU stops the law; a stale fix does not (it predicts), and a
+        # current only matters to a law told the current
+        blocking = [p for p in problems if p == "missing:fix" or p.endswith((":dvl", ":imu"))
+                    or (p.endswith(":current") and sc.current_mode == "known")]
+        if not running and not fresh:
+            blocking.append("waiting:fix")  # (re)start needs a fix
+        for p in problems:
+            kind, name = p.split(":")
+            counts[kind].setdefault(name, 0)
+            counts[kind][name] += 1
+        row["status"] = ";".join(problems) if problems else "ok"
+        if "recorded_command" in streams and idx["recorded_command"] >= 0:
+            rec = streams["recorded_command"].values[idx["recorded_command"]]
+            for a, x in zip("upqr", rec):
+                row[f"recorded_tau_{a}"] = x
+        dvl = streams["dvl"].values[idx["dvl"]] if idx["dvl"] >= 0 else None
+        imu = streams["imu"].values[idx["imu"]] if idx["imu"] >= 0 else None
+        if dvl is not None and imu is not None:
+            row.update(zip(("ur", "vr", "wr"), dvl))
+            row.update(zip(("qw", "qx", "qy", "qz", "p", "q", "r"), imu))
+        if blocking:
+            if running:
+                counts["restarts"] += 1
+            running = False
+            ctl.reset()
+            row["status"] = ";".join(dict.fromkeys(problems + blocking))
+            row["commanded"] = 0
+            rows.append(row)
+            continue
+        current = None
+        if sc.current_mode == "known":
+            current = streams["current"].values[idx["current"]]
+        e = None
+        age = 0.0
+        if fresh:
+            raw = streams["fix"].values[idx["fix"]]
+            age = (ns - int(streams["fix"].stamps[idx["fix"]])) * 1e-9
+            last_fix = idx["fix"]
+        try:
+            if fresh and fix_mode == MULTIARRAY:  # bearing, elevation, range: array frame
+                e = ctl.measurement_from_bearing_elevation(
+                    raw[0], raw[1], raw[2], dvl, imu[4:7], imu[0:4]).position_body_m
+            elif fresh:
+                e = raw + mount if fix_in_array else raw
+            m = Measurement.from_fix(e, dvl, imu[4:7], imu[0:4], current, age)
+            cmd = ctl.step(m, sc.control_period)
+        except ValueError as exc:  # a recorded sample the law refuses: reported, skipped
+            counts["missing"].setdefault("valid_sample", 0)
+            counts["missing"]["valid_sample"] += 1
+            row["status"] = f"refused:{exc}"
+            row["commanded"] = 0
+            running = False
+            ctl.reset()
+            rows.append(row)
+            continue
+        running = True
+        counts["commanded"] += 1
+        counts["fixes_used"] += int(fresh)
+        R = quat_to_rotmat(imu[0:4])
+        vc_ned = R @ cmd.current_body_mps
+        row.update({"commanded": 1, "fix_fresh": int(fresh),
+                    **{f"tau_{a}": x for a, x in zip("upqr", cmd.tau)},
+                    **{f"clipped_{a}": int(x) for a, x in zip("upqr", cmd.clipped)},
+                    **dict(zip(("z1", "z2", "z3_x", "z3_y", "z3_z", "z4_x", "z4_y", "z4_z"),
+                               cmd.z)),
+                    "V2": cmd.V2, "rho": cmd.range_m,
+                    **dict(zip(("e_x", "e_y", "e_z"), cmd.position_body_m)),
+                    **dict(zip(("vc_hat_n", "vc_hat_e", "vc_hat_d"), vc_ned)),
+                    "guarded": int(cmd.current_guarded),
+                    "arrived": int(cmd.range_m < sc.stop_radius)})
+        if arrival is None and cmd.range_m < sc.stop_radius:
+            arrival = ns * 1e-9
+        rows.append(row)
+    summary = {"scenario": sc.name, "control_period_s": sc.control_period,
+               "stop_radius_m": sc.stop_radius, "t_start_s": start * 1e-9,
+               "t_end_s": end * 1e-9, **counts, "arrival_decided_at_s": arrival}
+    return rows, summary
+
+
+COLUMN_ORDER = ("t", "status", "commanded", "fix_fresh", "fix_age_s", "dvl_age_s",
+                "imu_age_s", "current_age_s", "tau_u", "tau_p", "tau_q", "tau_r",
+                "clipped_u", "clipped_p", "clipped_q", "clipped_r", "z1", "z2", "z3_x", "z3_y",
+                "z3_z", "z4_x", "z4_y", "z4_z", "V2", "rho", "e_x", "e_y", "e_z", "vc_hat_n",
+                "vc_hat_e", "vc_hat_d", "guarded", "arrived", "recorded_tau_u",
+                "recorded_tau_p", "recorded_tau_q", "recorded_tau_r", "ur", "vr", "wr", "qw",
+                "qx", "qy", "qz", "p", "q", "r")
+
+
+def write_replay(out_dir, rows, summary):
+    """DIR/replay.csv (one row per control instant; empty cells where an instant got no
+    command or an input was missing) and DIR/replay.json (the counts)."""
+    import csv
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    present = [c for c in COLUMN_ORDER if any(c in r for r in rows)]
+    with open(out / "replay.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(present)
+        for r in rows:
+            w.writerow(["" if r.get(c) is None else repr(float(r[c]))
+                        if isinstance(r[c], (float, np.floating)) else r[c] for c in present])
+    (out / "replay.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -1,0 +1,309 @@
+"""Runs as ROS 2 bags (rosbag2, MCAP storage), written and read with the ``rosbags`` library.
+
+Frames follow REP-105 and REP-145 in their marine form: the world frame is NED
+(``map_ned``), the body frame FRD (``base_link_frd``); ``/tf_static`` also carries the fixed
+rotations to ROS's ENU ``map`` and FLU ``base_link``, so tools that assume ENU/FLU show the
+run the right way up. Time stamps are the run's clock (t = 0 s is the bag's epoch 0).
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..output import read_csv
+from ..scenario import ScenarioError, load_scenario
+
+WORLD_NED = "map_ned"
+WORLD_ENU = "map"
+BODY_FRD = "base_link_frd"
+BODY_FLU = "base_link"
+
+# q (x, y, z, w) of the fixed rotations: NED in ENU (x_E = y_N, y_E = x_N, z_E = -z_N) and
+# FRD in FLU (π about x).
+Q_ENU_NED = (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)
+Q_FLU_FRD = (1.0, 0.0, 0.0, 0.0)
+
+ERROR_LABELS = ("z1", "z2", "z3_x", "z3_y", "z3_z", "z4_x", "z4_y", "z4_z", "V2")
+
+# (topic, type, frame, what): one row per topic of an exported run (docs/interop.md).
+TOPICS = (
+    ("/tf_static", "tf2_msgs/msg/TFMessage", "-",
+     f"{WORLD_ENU} -> {WORLD_NED} and {BODY_FRD} -> {BODY_FLU} (fixed)"),
+    ("/tf", "tf2_msgs/msg/TFMessage", "-", f"{WORLD_NED} -> {BODY_FRD}: the vehicle's pose"),
+    ("/odom", "nav_msgs/msg/Odometry", f"{WORLD_NED} / child {BODY_FRD}",
+     "pose (NED position, body-to-NED attitude); twist in the body frame: velocity over "
+     "ground [u, v, w] and angular velocity [p, q, r]"),
+    ("/imu", "sensor_msgs/msg/Imu", BODY_FRD,
+     "attitude (body to NED) and gyro ω; no acceleration (covariance[0] = -1)"),
+    ("/dvl/velocity_water", "geometry_msgs/msg/TwistStamped", BODY_FRD,
+     "DVL water-track velocity v_r (linear; angular 0)"),
+    ("/usbl/fix", "geometry_msgs/msg/PointStamped", BODY_FRD,
+     "the USBL fix the law used, e of eq. (24) about the body origin (fresh fixes only)"),
+    ("/homing/target_body", "geometry_msgs/msg/PointStamped", BODY_FRD,
+     "the target position the law used at each logged instant (fix or prediction)"),
+    ("/transponder", "geometry_msgs/msg/PointStamped", WORLD_NED, "the transponder (true)"),
+    ("/cmd_wrench", "geometry_msgs/msg/WrenchStamped", BODY_FRD,
+     "commanded force [τ_u, 0, 0] N and torques [τ_p, τ_q, τ_r] N m"),
+    ("/current/estimate", "geometry_msgs/msg/Vector3Stamped", WORLD_NED,
+     "the current the law used (v̂_c, known or zero), NED"),
+    ("/current/true", "geometry_msgs/msg/Vector3Stamped", WORLD_NED, "the water's current, NED"),
+    ("/homing/errors", "std_msgs/msg/Float64MultiArray", "-",
+     "[z1, z2, z3 (3), z4 (3), V2]; layout.dim[0].label names them"),
+)
+
+
+def _require_rosbags():
+    try:
+        import rosbags  # noqa: F401
+    except ImportError:
+        raise ImportError("ROS 2 bags need the rosbags library: pip install "
+                          "'usbl-homing[ros]'") from None
+
+
+def typestore():
+    _require_rosbags()
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _stamp_ns(t):
+    return int(round(float(t) * 1e9))
+
+
+class _Messages:
+    """Builders of the message types, from one typestore."""
+
+    def __init__(self, ts):
+        self.ts = ts
+        self.T = ts.types
+
+    def time(self, ns):
+        return self.T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000,
+                                                     nanosec=ns % 1_000_000_000)
+
+    def header(self, ns, frame):
+        return self.T["std_msgs/msg/Header"](stamp=self.time(ns), frame_id=frame)
+
+    def vec(self, x):
+        return self.T["geometry_msgs/msg/Vector3"](x=float(x[0]), y=float(x[1]), z=float(x[2]))
+
+    def point(self, x):
+        return self.T["geometry_msgs/msg/Point"](x=float(x[0]), y=float(x[1]), z=float(x[2]))
+
+    def quat_wxyz(self, q):
+        return self.T["geometry_msgs/msg/Quaternion"](x=float(q[1]), y=float(q[2]),
+                                                      z=float(q[3]), w=float(q[0]))
+
+    def transform(self, ns, parent, child, p, q_wxyz):
+        T = self.T
+        return T["geometry_msgs/msg/TransformStamped"](
+            header=self.header(ns, parent), child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](translation=self.vec(p),
+                                                       rotation=self.quat_wxyz(q_wxyz)))
+
+    def tf(self, transforms):
+        return self.T["tf2_msgs/msg/TFMessage"](transforms=transforms)
+
+    def point_stamped(self, ns, frame, p):
+        return self.T["geometry_msgs/msg/PointStamped"](header=self.header(ns, frame),
+                                                        point=self.point(p))
+
+    def vector_stamped(self, ns, frame, v):
+        return self.T["geometry_msgs/msg/Vector3Stamped"](header=self.header(ns, frame),
+                                                          vector=self.vec(v))
+
+    def odometry(self, ns, frame, child, p, q, v, w):
+        T = self.T
+        cov = np.zeros(36)
+        pose = T["geometry_msgs/msg/PoseWithCovariance"](
+            pose=T["geometry_msgs/msg/Pose"](position=self.point(p),
+                                             orientation=self.quat_wxyz(q)), covariance=cov)
+        twist = T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](linear=self.vec(v), angular=self.vec(w)),
+            covariance=cov.copy())
+        return T["nav_msgs/msg/Odometry"](header=self.header(ns, frame), child_frame_id=child,
+                                          pose=pose, twist=twist)
+
+    def imu(self, ns, frame, q, w):
+        no_accel = np.zeros(9)
+        no_accel[0] = -1.0  # REP-145 / sensor_msgs: -1 = not provided
+        return self.T["sensor_msgs/msg/Imu"](
+            header=self.header(ns, frame), orientation=self.quat_wxyz(q),
+            orientation_covariance=np.zeros(9), angular_velocity=self.vec(w),
+            angular_velocity_covariance=np.zeros(9), linear_acceleration=self.vec((0, 0, 0)),
+            linear_acceleration_covariance=no_accel)
+
+    def twist_stamped(self, ns, frame, v):
+        T = self.T
+        return T["geometry_msgs/msg/TwistStamped"](
+            header=self.header(ns, frame),
+            twist=T["geometry_msgs/msg/Twist"](linear=self.vec(v), angular=self.vec((0, 0, 0))))
+
+    def wrench(self, ns, frame, tau):
+        T = self.T
+        return T["geometry_msgs/msg/WrenchStamped"](
+            header=self.header(ns, frame),
+            wrench=T["geometry_msgs/msg/Wrench"](force=self.vec((tau[0], 0.0, 0.0)),
+                                                 torque=self.vec(tau[1:4])))
+
+    def multiarray(self, values, labels):
+        T = self.T
+        dim = T["std_msgs/msg/MultiArrayDimension"](label=",".join(labels), size=len(labels),
+                                                    stride=len(labels))
+        return T["std_msgs/msg/Float64MultiArray"](
+            layout=T["std_msgs/msg/MultiArrayLayout"](dim=[dim], data_offset=0),
+            data=np.asarray(values, dtype=np.float64))
+
+
+def _runs_of(run_dir):
+    """[(prefix, columns dict, transponder or None)] of a run directory or a campaign's logged
+    runs (DIR/runs/run-K.csv)."""
+    d = Path(run_dir)
+    if (d / "run.csv").is_file():
+        return [("", read_csv(d / "run.csv"), d)]
+    runs = sorted((d / "runs").glob("run-*.csv"), key=lambda p: int(p.stem.split("-")[1])) \
+        if (d / "runs").is_dir() else []
+    if (d / "campaign.csv").is_file() and runs:
+        return [(f"/run_{int(p.stem.split('-')[1]):04d}", read_csv(p), d) for p in runs]
+    if (d / "campaign.csv").is_file():
+        raise ScenarioError(f"RUN_DIR: the campaign in {d} kept no run logs; rerun it with "
+                            f"--log-period SECONDS to export its runs")
+    raise ScenarioError(f"RUN_DIR: {d} holds neither run.csv (a run) nor campaign.csv with "
+                        f"runs/ (a campaign)")
+
+
+def _transponders(run_dir, prefixes, scenario):
+    """The transponder of each run: a campaign's drawn target, else the scenario's (the one
+    given, else the preset named in summary.json / campaign.json)."""
+    d = Path(run_dir)
+    drawn = {}
+    if (d / "campaign.csv").is_file():
+        from ..output import read_csv_table
+
+        for row in read_csv_table(d / "campaign.csv"):
+            if "target_position_ned_m_0" in row:
+                drawn[f"/run_{int(row['run']):04d}"] = np.array(
+                    [row[f"target_position_ned_m_{i}"] for i in range(3)], float)
+    if all(p in drawn for p in prefixes):
+        return [drawn[p] for p in prefixes]
+    if scenario is None:
+        meta = d / "summary.json" if (d / "summary.json").is_file() else d / "campaign.json"
+        name = None
+        if meta.is_file():
+            info = json.loads(meta.read_text())
+            name = info.get("scenario")
+        try:
+            sc = load_scenario(name) if name else None
+        except ScenarioError:
+            sc = None
+        if sc is None:
+            raise ScenarioError(f"--scenario: the run in {d} does not record its transponder "
+                                f"(scenario {name!r} is not a preset); give the run's "
+                                f"scenario file")
+    else:
+        sc = load_scenario(scenario)
+    return [drawn.get(p, np.asarray(sc.target_ned, float)) for p in prefixes]
+
+
+def export_rosbag2(run_dir, out, scenario=None):
+    """Write the run (or the campaign's logged runs, one topic namespace /run_KKKK each) in
+    ``run_dir`` as a rosbag2 directory ``out`` with MCAP storage. Returns the number of
+    messages written. The topics are ``TOPICS``."""
+    _require_rosbags()
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    out = Path(out)
+    if out.exists():
+        raise ScenarioError(f"--out: {out} exists; rosbag2 writes a new directory")
+    runs = _runs_of(run_dir)
+    targets = _transponders(run_dir, [p for p, _, _ in runs], scenario)
+    ts = typestore()
+    mk = _Messages(ts)
+    count = 0
+    with Writer(out, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {}
+
+        def put(topic, msg, ns):
+            nonlocal count
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, msg.__msgtype__, typestore=ts)
+            writer.write(conns[topic], ns, ts.serialize_cdr(msg, msg.__msgtype__))
+            count += 1
+
+        for (prefix, cols, _), target in zip(runs, targets):
+            _write_run(put, mk, prefix, cols, target)
+    return count
+
+
+def _write_run(put, mk, prefix, c, target):
+    ns_run = prefix.strip("/")
+    body = f"{ns_run}/{BODY_FRD}" if ns_run else BODY_FRD
+    body_flu = f"{ns_run}/{BODY_FLU}" if ns_run else BODY_FLU
+    t = c["t"]
+    n = len(t)
+    P = np.column_stack([c["x"], c["y"], c["z"]])
+    Q = np.column_stack([c["qw"], c["qx"], c["qy"], c["qz"]])
+    has_e = all(k in c for k in ("e_x", "e_y", "e_z"))
+    if has_e:
+        E = np.column_stack([c["e_x"], c["e_y"], c["e_z"]])
+    else:  # older logs: the true body-frame position of the transponder
+        from ..rotations import quat_to_rotmat
+        E = np.array([quat_to_rotmat(Q[k]).T @ (target - P[k]) for k in range(n)])
+    fresh = c["fix_fresh"] > 0.5 if "fix_fresh" in c else np.ones(n, bool)
+    ns0 = _stamp_ns(t[0])
+    put("/tf_static", mk.tf([
+        mk.transform(ns0, WORLD_ENU, WORLD_NED, (0, 0, 0), (Q_ENU_NED[3],) + Q_ENU_NED[:3]),
+        mk.transform(ns0, body, body_flu, (0, 0, 0), (Q_FLU_FRD[3],) + Q_FLU_FRD[:3])]), ns0)
+    for k in range(n):
+        ns = _stamp_ns(t[k])
+        q = Q[k]
+        put(prefix + "/tf", mk.tf([mk.transform(ns, WORLD_NED, body, P[k], q)]), ns)
+        put(prefix + "/odom", mk.odometry(ns, WORLD_NED, body, P[k], q,
+                                          (c["u"][k], c["v"][k], c["w"][k]),
+                                          (c["p"][k], c["q"][k], c["r"][k])), ns)
+        put(prefix + "/imu", mk.imu(ns, body, q, (c["p"][k], c["q"][k], c["r"][k])), ns)
+        put(prefix + "/dvl/velocity_water",
+            mk.twist_stamped(ns, body, (c["ur"][k], c["vr"][k], c["wr"][k])), ns)
+        if fresh[k]:
+            put(prefix + "/usbl/fix", mk.point_stamped(ns, body, E[k]), ns)
+        put(prefix + "/homing/target_body", mk.point_stamped(ns, body, E[k]), ns)
+        put(prefix + "/transponder", mk.point_stamped(ns, WORLD_NED, target), ns)
+        put(prefix + "/cmd_wrench", mk.wrench(ns, body, [c[f"tau_{a}"][k] for a in "upqr"]),
+            ns)
+        put(prefix + "/current/estimate", mk.vector_stamped(
+            ns, WORLD_NED, (c["vc_hat_n"][k], c["vc_hat_e"][k], c["vc_hat_d"][k])), ns)
+        put(prefix + "/current/true", mk.vector_stamped(
+            ns, WORLD_NED, (c["vc_n"][k], c["vc_e"][k], c["vc_d"][k])), ns)
+        put(prefix + "/homing/errors",
+            mk.multiarray([c[name][k] for name in ERROR_LABELS], ERROR_LABELS), ns)
+
+
+def read_messages(bag, topics=None):
+    """{topic: (msgtype, [(bag time ns, message), ...])} of a rosbag2 directory (any
+    storage the rosbags library reads)."""
+    _require_rosbags()
+    from rosbags.rosbag2 import Reader
+
+    ts = typestore()
+    out = {}
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        for c in conns:
+            out.setdefault(c.topic, (c.msgtype, []))
+        for conn, ns, raw in reader.messages(connections=conns):
+            out[conn.topic][1].append((ns, ts.deserialize_cdr(raw, conn.msgtype)))
+    return out
+
+
+def stamp_seconds(msg):
+    """A message's header stamp in seconds."""
+    s = msg.header.stamp
+    return s.sec + s.nanosec * 1e-9
+
+
+def stamp_ns(msg):
+    s = msg.header.stamp
+    return int(s.sec) * 1_000_000_000 + int(s.nanosec)
