@@ -1,0 +1,235 @@
+"""ROS 2 bags out (export) and in (replay): frames, an independent reader, the round trip
+simulated run -> bag -> replay -> the simulator's logged commands, gaps, campaigns, CLI."""
+
+import dataclasses
+import json
+import pathlib
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags")
+
+from mcap_ros2.reader import read_ros2_messages  # noqa: E402  (an independent reader)
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from usbl_homing.cli import main  # noqa: E402
+from usbl_homing.interop.replay import read_topics, replay  # noqa: E402
+from usbl_homing.interop.rosbag import TOPICS, export_rosbag2  # noqa: E402
+from usbl_homing.output import read_csv, write_run  # noqa: E402
+from usbl_homing.runner import simulate  # noqa: E402
+from usbl_homing.scenario import ScenarioError, load_scenario  # noqa: E402
+
+from conftest import variant  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TOPICS_TOML = ROOT / "examples" / "replay-topics.toml"
+Z = ("z1", "z2", "z3_x", "z3_y", "z3_z", "z4_x", "z4_y", "z4_z")
+TAU = ("tau_u", "tau_p", "tau_q", "tau_r")
+
+
+def sampled_every_period(name, **changes):
+    """A noise-free sampled variant that logs every control period, so the logged states are
+    exactly what the law measured at each instant."""
+    base = variant(name, mode="sampled", control_period=0.1, **changes)
+    return dataclasses.replace(base, log_every=base.control_steps)
+
+
+def exported(tmp, sc):
+    traj = simulate(sc)
+    write_run(tmp / "run", traj, plots=False)
+    export_rosbag2(tmp / "run", tmp / "bag", scenario=None if sc.name.startswith("paper")
+                   else sc)
+    return traj, tmp / "bag"
+
+
+def as_array(rows, names):
+    return np.array([[r[n] for n in names] for r in rows], float)
+
+
+@pytest.fixture(scope="module")
+def paper1_bag(tmp_path_factory):
+    sc = sampled_every_period("paper-1")
+    traj, bag = exported(tmp_path_factory.mktemp("p1"), sc)
+    return sc, traj, bag
+
+
+def test_round_trip_paper1_gives_the_logged_commands(paper1_bag):
+    """Simulated run -> bag -> replay through the step API: τ, z, V2 and the range equal the
+    simulator's log (float64 messages: to rounding), and the law decides arrival at the
+    instant the simulator stopped."""
+    sc, traj, bag = paper1_bag
+    rows, summary = replay(bag, read_topics(TOPICS_TOML), sc)
+    assert traj.reached and len(rows) == traj.data.shape[0] == 4583
+    assert summary["commanded"] == summary["fixes_used"] == 4583
+    assert summary["missing"] == {} and summary["stale"] == {}
+    ref = traj.columns(*TAU, *Z, "V2", "rho")
+    got = as_array(rows, TAU + Z + ("V2", "rho"))
+    scale = np.maximum(np.abs(ref).max(axis=0), 1.0)
+    assert (np.abs(got - ref) / scale).max() < 1e-9
+    # the recorded command is copied beside, exactly (float64 in the CDR messages)
+    np.testing.assert_array_equal(as_array(rows, [f"recorded_{c}" for c in TAU]),
+                                  traj.columns(*TAU))
+    assert summary["arrival_decided_at_s"] == pytest.approx(traj["t"][-1], abs=1e-9)
+    assert [r["arrived"] for r in rows].index(1) == len(rows) - 1
+
+
+def test_round_trip_with_the_observer(tmp_path):
+    """paper-2 (current [0, -1, 0] m/s, observer (25) in the loop): the replayed observer
+    gives the logged v̂_c and commands."""
+    sc = sampled_every_period("paper-2", t_max=60.0)
+    traj, bag = exported(tmp_path, sc)
+    rows, _ = replay(bag, read_topics(TOPICS_TOML), sc)
+    ref = traj.columns(*TAU, "vc_hat_n", "vc_hat_e", "vc_hat_d")
+    got = as_array(rows, TAU + ("vc_hat_n", "vc_hat_e", "vc_hat_d"))
+    scale = np.maximum(np.abs(ref).max(axis=0), 1.0)
+    assert (np.abs(got - ref) / scale).max() < 1e-9
+    assert abs(traj["vc_hat_e"][-1] + 1.0) < 0.05  # the observer did converge
+
+
+def test_bag_read_by_an_independent_reader_has_the_documented_topics_and_frames(paper1_bag):
+    sc, traj, bag = paper1_bag
+    run = read_csv(bag.parent / "run" / "run.csv")
+    seen, odom, static = {}, [], None
+    for m in read_ros2_messages(next(bag.glob("*.mcap"))):
+        seen.setdefault(m.channel.topic, m.schema.name)
+        if m.channel.topic == "/odom":
+            odom.append(m.ros_msg)
+        elif m.channel.topic == "/tf_static":
+            static = m.ros_msg
+    assert seen == {t: kind for t, kind, _, _ in TOPICS}
+    o = odom[100]
+    assert (o.header.frame_id, o.child_frame_id) == ("map_ned", "base_link_frd")
+    assert o.header.stamp.sec * 10**9 + o.header.stamp.nanosec == round(run["t"][100] * 1e9)
+    assert [o.pose.pose.position.x, o.pose.pose.position.y, o.pose.pose.position.z] == [
+        run["x"][100], run["y"][100], run["z"][100]]
+    assert o.twist.twist.linear.x == run["u"][100] and o.twist.twist.angular.z == run["r"][100]
+    q = o.pose.pose.orientation
+    np.testing.assert_allclose(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_euler("ZYX")[::-1],
+                               [run["roll"][100], run["pitch"][100], run["yaw"][100]],
+                               atol=1e-12)
+    # The fixed transforms: NED seen from ENU (north -> y, down -> -z) and FRD from FLU.
+    frames = {(t.header.frame_id, t.child_frame_id): t.transform.rotation
+              for t in static.transforms}
+    r = frames[("map", "map_ned")]
+    enu = Rotation.from_quat([r.x, r.y, r.z, r.w])
+    np.testing.assert_allclose(enu.apply([[1, 0, 0], [0, 1, 0], [0, 0, 1]]),
+                               [[0, 1, 0], [1, 0, 0], [0, 0, -1]], atol=1e-15)
+    r = frames[("base_link_frd", "base_link")]
+    np.testing.assert_allclose(Rotation.from_quat([r.x, r.y, r.z, r.w]).apply([0, 1, 1]),
+                               [0, -1, -1], atol=1e-15)
+
+
+def _filtered_bag(src, dst, keep):
+    """A copy of bag ``src`` with only the messages ``keep(topic, t_seconds)`` accepts."""
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
+    from usbl_homing.interop.rosbag import typestore
+
+    ts = typestore()
+    with Reader(src) as r, Writer(dst, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {c.id: w.add_connection(c.topic, c.msgtype, typestore=ts)
+                 for c in r.connections}
+        for c, ns, raw in r.messages():
+            if keep(c.topic, ns * 1e-9):
+                w.write(conns[c.id], ns, raw)
+
+
+def test_gaps_are_reported_not_invented(paper1_bag, tmp_path):
+    """Fixes at 1 Hz and none before t = 1 s, the DVL silent from 5 s to 8 s: the first
+    instants are 'missing:fix' without command; between fixes the law predicts (fix age
+    grows, fix_fresh = 0); past the DVL's max_age (1 s) instants are 'stale:dvl' without
+    command, and the law restarts at the first fix after the DVL is back."""
+    sc, traj, bag = paper1_bag
+
+    def keep(topic, t):
+        if topic == "/usbl/fix":
+            return t >= 1.0 and abs(t - round(t)) < 1e-6 and t < 20
+        if topic == "/dvl/velocity_water":
+            return not (5.0 <= t < 8.0) and t < 20
+        return t < 20
+
+    _filtered_bag(bag, tmp_path / "gappy", keep)
+    rows, summary = replay(tmp_path / "gappy", read_topics(TOPICS_TOML), sc)
+    by_t = {round(r["t"], 6): r for r in rows}
+    assert by_t[0.5]["status"].startswith("missing:fix") and by_t[0.5]["commanded"] == 0
+    assert by_t[1.0]["commanded"] == 1 and by_t[1.0]["fix_fresh"] == 1
+    assert by_t[1.5]["fix_fresh"] == 0 and by_t[1.5]["fix_age_s"] == pytest.approx(0.5)
+    assert by_t[5.5]["commanded"] == 1 and by_t[5.5]["dvl_age_s"] == pytest.approx(0.6)
+    stale = [t for t, r in by_t.items() if "stale:dvl" in r["status"]]
+    assert min(stale) == pytest.approx(6.0, abs=1e-6) and max(stale) == pytest.approx(7.9)
+    assert all(by_t[t]["commanded"] == 0 for t in stale)
+    assert by_t[8.0]["commanded"] == 1 and by_t[8.0]["fix_fresh"] == 1  # restart on a fix
+    assert summary["restarts"] == 1 and summary["stale"]["dvl"] == len(stale)
+    assert summary["missing"]["fix"] == 10
+    # Between fixes the prediction stays close to the truth (the plant moved on its own).
+    for t in (1.5, 3.7, 9.9):
+        k = int(round(t / 0.1))
+        assert by_t[t]["rho"] == pytest.approx(traj["rho"][k], rel=1e-3)
+
+
+def test_topics_file_errors_name_the_field(tmp_path, paper1_bag):
+    sc, _, bag = paper1_bag
+    text = TOPICS_TOML.read_text()
+    cases = {
+        'type = "sensor_msgs/msg/Imu"': ("imu.type", 'type = "geometry_msgs/msg/PoseStamped"'),
+        "max_age_s = 1.0": ("dvl.max_age_s", "max_age_s = -1.0"),
+        'topic = "/imu"': ("imu.topic", 'topic = "imu"'),
+    }
+    for old, (field, new) in cases.items():
+        p = tmp_path / f"{field}.toml"
+        p.write_text(text.replace(old, new, 1))
+        with pytest.raises(ScenarioError, match=f"^{field}:"):
+            read_topics(p)
+    p = tmp_path / "absent.toml"
+    p.write_text(text.replace('topic = "/imu"', 'topic = "/imu/data"'))
+    with pytest.raises(ScenarioError, match=r"^imu.topic: /imu/data is not in the bag"):
+        replay(bag, read_topics(p), sc)
+
+
+def test_cli_export_and_replay(tmp_path, paper1_bag, capsys):
+    _, _, bag = paper1_bag
+    run_dir = bag.parent / "run"
+    assert main(["export", str(run_dir), "--format", "rosbag2", "--out",
+                 str(tmp_path / "b")]) == 0
+    assert main(["replay", str(tmp_path / "b"), "--topics", str(TOPICS_TOML), "--scenario",
+                 "paper-1", "--out", str(tmp_path / "r")]) == 0
+    out = json.loads((tmp_path / "r" / "replay.json").read_text())
+    assert out["instants"] == 45821  # paper-1 is continuous: its control period is dt
+    capsys.readouterr()
+    for argv in (["export", str(run_dir), "--format", "rosbag2", "--out", str(tmp_path / "b")],
+                 ["export", str(tmp_path), "--format", "rosbag2", "--out", str(tmp_path / "c")],
+                 ["replay", str(run_dir), "--topics", str(TOPICS_TOML), "--scenario",
+                  "paper-1", "--out", str(tmp_path / "r2")],
+                 ["replay", str(tmp_path / "b"), "--topics", str(tmp_path / "none.toml"),
+                  "--scenario", "paper-1", "--out", str(tmp_path / "r2")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("usbl-homing: error: ") and err.count("\n") == 1, err
+
+
+def test_campaign_logged_runs_export_one_namespace_each(tmp_path):
+    from usbl_homing.campaign import run_campaign, write_campaign
+
+    text = (ROOT / "src/usbl_homing/scenarios/paper-1.toml").read_text()
+    text = text.replace('mode = "continuous"', 'mode = "sampled"').replace(
+        "control_period_s = 0.01", "control_period_s = 0.1").replace(
+        "t_max_s = 1500.0", "t_max_s = 10.0")
+    text += '\n[random]\ntarget_position_ned_m = { uniform = [[400, 400, 400], [600, 600, 600]] }\n'
+    (tmp_path / "c.toml").write_text(text)
+    res = run_campaign(str(tmp_path / "c.toml"), 2, seed=3, workers=1, log_period=1.0,
+                       progress=False)
+    write_campaign(tmp_path / "camp", res, plots=False)
+    export_rosbag2(tmp_path / "camp", tmp_path / "bag")
+    msgs = {}
+    for m in read_ros2_messages(next((tmp_path / "bag").glob("*.mcap"))):
+        msgs.setdefault(m.channel.topic, []).append(m.ros_msg)
+    for k in (0, 1):
+        log = read_csv(tmp_path / "camp" / "runs" / f"run-{k}.csv")
+        odom = msgs[f"/run_{k:04d}/odom"]
+        assert len(odom) == len(log["t"]) == 11
+        assert odom[-1].pose.pose.position.x == log["x"][-1]
+        assert odom[0].child_frame_id == f"run_{k:04d}/base_link_frd"
+        drawn = [res.rows[k][f"target_position_ned_m_{i}"] for i in range(3)]
+        p = msgs[f"/run_{k:04d}/transponder"][0].point
+        assert [p.x, p.y, p.z] == drawn
