@@ -87,6 +87,22 @@ def test_round_trip_with_the_observer(tmp_path):
     assert abs(traj["vc_hat_e"][-1] + 1.0) < 0.05  # the observer did converge
 
 
+def test_round_trip_with_fixes_at_1hz_predicts_between_them(tmp_path):
+    """Pings every 1 s, law at 10 Hz (paper-2 with the observer): the bag's /usbl/fix holds
+    only the fresh fixes (log column fix_fresh), so the replay runs on its prediction in
+    between exactly as the simulator did."""
+    base = sampled_every_period("paper-2", t_max=40.0)
+    sc = dataclasses.replace(base, realism=dataclasses.replace(base.realism, ping_period=1.0))
+    traj, bag = exported(tmp_path, sc)
+    rows, summary = replay(bag, read_topics(TOPICS_TOML), sc)
+    assert summary["fixes_used"] == int(traj["fix_fresh"].sum()) == 41
+    np.testing.assert_array_equal([r["fix_fresh"] for r in rows], traj["fix_fresh"])
+    ref = traj.columns(*TAU, "e_x", "e_y", "e_z", "rho")
+    got = as_array(rows, TAU + ("e_x", "e_y", "e_z", "rho"))
+    scale = np.maximum(np.abs(ref).max(axis=0), 1.0)
+    assert (np.abs(got - ref) / scale).max() < 1e-9
+
+
 def test_bag_read_by_an_independent_reader_has_the_documented_topics_and_frames(paper1_bag):
     sc, traj, bag = paper1_bag
     run = read_csv(bag.parent / "run" / "run.csv")
