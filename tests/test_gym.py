@@ -107,3 +107,10 @@ def test_the_laws_policy_arrives_in_paper1_with_the_simulators_trajectory():
     assert (np.abs(states - sim) / scale).max() < 1e-9
     assert out[-1][2]["t"] == pytest.approx(traj["t"][-1])
     assert sum(r for _, r, _ in out) > 100.0  # the baseline's return: ~ 830 m of progress
+
+
+def test_make_by_module_path_registers_the_env():
+    """gymnasium.make("usbl_homing.gym:usbl-homing/Homing-v0") imports the module itself."""
+    env = gymnasium.make("usbl_homing.gym:" + ENV_ID, scenario="paper-3")
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs) and obs["usbl_fix_fresh"] == 1

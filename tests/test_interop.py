@@ -28,6 +28,11 @@ Z = ("z1", "z2", "z3_x", "z3_y", "z3_z", "z4_x", "z4_y", "z4_z")
 TAU = ("tau_u", "tau_p", "tau_q", "tau_r")
 
 
+SAMPLED_PAPER1 = (ROOT / "src/usbl_homing/scenarios/paper-1.toml").read_text().replace(
+    'mode = "continuous"', 'mode = "sampled"').replace("control_period_s = 0.01",
+                                                       "control_period_s = 0.1")
+
+
 def sampled_every_period(name, **changes):
     """A noise-free sampled variant that logs every control period, so the logged states are
     exactly what the law measured at each instant."""
@@ -208,10 +213,19 @@ def test_cli_export_and_replay(tmp_path, paper1_bag, capsys):
     run_dir = bag.parent / "run"
     assert main(["export", str(run_dir), "--format", "rosbag2", "--out",
                  str(tmp_path / "b")]) == 0
+    sampled = tmp_path / "paper-1-sampled.toml"
+    sampled.write_text(SAMPLED_PAPER1)
     assert main(["replay", str(tmp_path / "b"), "--topics", str(TOPICS_TOML), "--scenario",
-                 "paper-1", "--out", str(tmp_path / "r")]) == 0
+                 str(sampled), "--out", str(tmp_path / "r")]) == 0
     out = json.loads((tmp_path / "r" / "replay.json").read_text())
-    assert out["instants"] == 45821  # paper-1 is continuous: its control period is dt
+    assert out["instants"] == out["commanded"] == 4583
+    # the replay's own bag, beside the recorded one: its command is the replay.csv's
+    csv_rows = np.genfromtxt(tmp_path / "r" / "replay.csv", delimiter=",", names=True,
+                             dtype=None, encoding=None)
+    wrench = [m.ros_msg.wrench for m in read_ros2_messages(
+        next((tmp_path / "r" / "replay_bag").glob("*.mcap")), topics=["/replay/cmd_wrench"])]
+    assert len(wrench) == len(csv_rows) == 4583
+    assert [w.torque.y for w in wrench[:50]] == list(csv_rows["tau_q"][:50])
     capsys.readouterr()
     for argv in (["export", str(run_dir), "--format", "rosbag2", "--out", str(tmp_path / "b")],
                  ["export", str(tmp_path), "--format", "rosbag2", "--out", str(tmp_path / "c")],
@@ -227,10 +241,7 @@ def test_cli_export_and_replay(tmp_path, paper1_bag, capsys):
 def test_campaign_logged_runs_export_one_namespace_each(tmp_path):
     from usbl_homing.campaign import run_campaign, write_campaign
 
-    text = (ROOT / "src/usbl_homing/scenarios/paper-1.toml").read_text()
-    text = text.replace('mode = "continuous"', 'mode = "sampled"').replace(
-        "control_period_s = 0.01", "control_period_s = 0.1").replace(
-        "t_max_s = 1500.0", "t_max_s = 10.0")
+    text = SAMPLED_PAPER1.replace("t_max_s = 1500.0", "t_max_s = 10.0")
     text += '\n[random]\ntarget_position_ned_m = { uniform = [[400, 400, 400], [600, 600, 600]] }\n'
     (tmp_path / "c.toml").write_text(text)
     res = run_campaign(str(tmp_path / "c.toml"), 2, seed=3, workers=1, log_period=1.0,

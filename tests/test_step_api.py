@@ -280,3 +280,18 @@ def test_own_loop_with_sparse_fixes_matches_simulator_ping_period():
     assert log[:, -1].sum() == traj.summary()["usbl_fixes"]["used"] == 41
     np.testing.assert_allclose(log[:, 14:19], traj.columns("tau_u", "tau_p", "tau_q", "tau_r",
                                                            "rho"), rtol=1e-9, atol=1e-8)
+
+
+def test_to_pandas_has_every_column_and_names_the_extra_when_pandas_is_missing(monkeypatch):
+    pd = pytest.importorskip("pandas")
+    from usbl_homing.simulation import COLUMNS
+
+    sc = dataclasses.replace(load_scenario("paper-1"), t_max=5.0)
+    traj = simulate(sc)
+    df = traj.to_pandas()
+    assert isinstance(df, pd.DataFrame) and list(df.columns) == list(COLUMNS)
+    np.testing.assert_array_equal(df.to_numpy(), traj.data)
+    assert df.index.name == "t" and df.loc[2.0, "rho"] == traj["rho"][20]
+    monkeypatch.setitem(__import__("sys").modules, "pandas", None)  # as if not installed
+    with pytest.raises(ImportError, match=r"usbl-homing\[pandas\]"):
+        traj.to_pandas()

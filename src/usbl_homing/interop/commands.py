@@ -24,7 +24,7 @@ def add_parsers(sub):
     rp.add_argument("--scenario", required=True,
                     help="preset or TOML: gains, vehicle, array mount, control period")
     rp.add_argument("--out", required=True, metavar="DIR",
-                    help="writes DIR/replay.csv and DIR/replay.json")
+                    help="writes DIR/replay.csv, DIR/replay.json and DIR/replay_bag")
 
 
 def _bag_errors():

@@ -17,7 +17,8 @@ import numpy as np
 from ..controller import HomingController, Measurement
 from ..rotations import quat_to_rotmat
 from ..scenario import ScenarioError
-from .rosbag import read_messages, stamp_ns
+from .rosbag import (BODY_FRD, ERROR_LABELS, WORLD_NED, _Messages, read_messages, stamp_ns,
+                     typestore)
 
 # input -> {type: extractor}; every extractor returns a float vector.
 POINT = "geometry_msgs/msg/PointStamped"
@@ -262,3 +263,52 @@ def write_replay(out_dir, rows, summary):
             w.writerow(["" if r.get(c) is None else repr(float(r[c]))
                         if isinstance(r[c], (float, np.floating)) else r[c] for c in present])
     (out / "replay.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_replay_bag(out / "replay_bag", rows)
+
+
+REPLAY_TOPICS = (
+    ("/replay/cmd_wrench", "geometry_msgs/msg/WrenchStamped", BODY_FRD,
+     "what the law would have commanded"),
+    ("/replay/homing/errors", "std_msgs/msg/Float64MultiArray", "-", "its z and V2"),
+    ("/replay/current/estimate", "geometry_msgs/msg/Vector3Stamped", WORLD_NED,
+     "the current it used (v̂_c), NED"),
+    ("/replay/target_body", "geometry_msgs/msg/PointStamped", BODY_FRD,
+     "the target position it used (fix or prediction)"),
+    ("/replay/status", "std_msgs/msg/String", "-",
+     "'ok' or the missing / stale inputs of the instant"),
+)
+
+
+def write_replay_bag(path, rows):
+    """The replay as a rosbag2 (MCAP) to open beside the recorded bag (same clock): the
+    REPLAY_TOPICS, one message per control instant (status at every instant, the rest
+    where the law commanded)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    path = Path(path)
+    if path.exists():
+        import shutil
+
+        shutil.rmtree(path)
+    ts = typestore()
+    mk = _Messages(ts)
+    conns = {}
+    with Writer(path, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+        def put(topic, msg, ns):
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, msg.__msgtype__, typestore=ts)
+            writer.write(conns[topic], ns, ts.serialize_cdr(msg, msg.__msgtype__))
+
+        for r in rows:
+            ns = int(round(r["t"] * 1e9))
+            put("/replay/status", mk.T["std_msgs/msg/String"](data=str(r["status"])), ns)
+            if not r.get("commanded"):
+                continue
+            put("/replay/cmd_wrench",
+                mk.wrench(ns, BODY_FRD, [r[f"tau_{a}"] for a in "upqr"]), ns)
+            put("/replay/homing/errors",
+                mk.multiarray([r[n] for n in ERROR_LABELS], ERROR_LABELS), ns)
+            put("/replay/current/estimate", mk.vector_stamped(
+                ns, WORLD_NED, [r["vc_hat_n"], r["vc_hat_e"], r["vc_hat_d"]]), ns)
+            put("/replay/target_body",
+                mk.point_stamped(ns, BODY_FRD, [r["e_x"], r["e_y"], r["e_z"]]), ns)
