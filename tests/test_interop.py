@@ -260,3 +260,12 @@ def test_campaign_logged_runs_export_one_namespace_each(tmp_path):
         drawn = [res.rows[k][f"target_position_ned_m_{i}"] for i in range(3)]
         p = msgs[f"/run_{k:04d}/transponder"][0].point
         assert [p.x, p.y, p.z] == drawn
+
+
+def test_the_docs_topic_tables_are_the_code_s():
+    from usbl_homing.interop.replay import REPLAY_TOPICS
+
+    doc = (ROOT / "docs" / "interop.md").read_text()
+    for topic, kind, frame, _ in TOPICS + REPLAY_TOPICS:
+        line = next(x for x in doc.splitlines() if x.startswith(f"| `{topic}` |"))
+        assert f"`{kind}`" in line and frame.split(" ")[0] in line
