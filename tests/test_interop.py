@@ -18,7 +18,7 @@ from usbl_homing.interop.replay import read_topics, replay  # noqa: E402
 from usbl_homing.interop.rosbag import TOPICS, export_rosbag2  # noqa: E402
 from usbl_homing.output import read_csv, write_run  # noqa: E402
 from usbl_homing.runner import simulate  # noqa: E402
-from usbl_homing.scenario import ScenarioError, load_scenario  # noqa: E402
+from usbl_homing.scenario import ScenarioError  # noqa: E402
 
 from conftest import variant  # noqa: E402
 

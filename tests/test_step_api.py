@@ -295,3 +295,19 @@ def test_to_pandas_has_every_column_and_names_the_extra_when_pandas_is_missing(m
     monkeypatch.setitem(__import__("sys").modules, "pandas", None)  # as if not installed
     with pytest.raises(ImportError, match=r"usbl-homing\[pandas\]"):
         traj.to_pandas()
+
+
+def test_derivative_and_the_standalone_observer_check_their_inputs():
+    from usbl_homing.controller import CurrentObserver
+
+    ctl = HomingController.from_scenario(load_scenario("paper-1"))
+    with pytest.raises(ValueError, match="^velocity_water_mps:"):
+        ctl.derivative(Measurement(**{**GOOD, "velocity_water_mps": [1.0, 0.0]}))
+    obs = CurrentObserver()
+    for args, field in (([[1, 0], [1, 0, 0], [0, 0, 0], 0.1], "e"),
+                        ([[1, 0, 0], [1, 0, np.nan], [0, 0, 0], 0.1], "v_r"),
+                        ([[1, 0, 0], [1, 0, 0], [0, 0, 0, 0], 0.1], "omega"),
+                        ([[1, 0, 0], [1, 0, 0], [0, 0, 0], 0.0], "dt")):
+        with pytest.raises(ValueError, match=f"^{field}:"):
+            obs.step(*args)
+    assert obs.state is None

@@ -136,7 +136,7 @@ def replay(bag, topics, sc):
     fix_mode = topics["fix"]["type"]
     fix_in_array = topics["fix"]["frame"] == "array"
     rows = []
-    counts = {"instants": 0, "commanded": 0, "restarts": 0, "fixes_used": 0,
+    counts = {"instants": 0, "commanded": 0, "restarts": 0, "fixes_used": 0, "refused": 0,
               "missing": {}, "stale": {}}
     last_fix = -1
     running = False
@@ -207,8 +207,7 @@ def replay(bag, topics, sc):
             m = Measurement.from_fix(e, dvl, imu[4:7], imu[0:4], current, age)
             cmd = ctl.step(m, sc.control_period)
         except ValueError as exc:  # a recorded sample the law refuses: reported, skipped
-            counts["missing"].setdefault("valid_sample", 0)
-            counts["missing"]["valid_sample"] += 1
+            counts["refused"] += 1
             row["status"] = f"refused:{exc}"
             row["commanded"] = 0
             running = False
