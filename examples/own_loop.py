@@ -33,7 +33,7 @@ def own_loop(sc, fix_every=1):
     """Run scenario ``sc`` (sampled mode) with the step API. Returns (log, arrived): one row
     of LOG_COLUMNS per control instant (the state the sensors read, the command, the range
     the law used, 1 if a fix came), and whether the law's range fell below the stop radius
-    before t_max."""
+    (at ``simulation.stop_confirmations`` consecutive instants) before t_max."""
     cfg = loop_config(sc)
     controller = HomingController.from_scenario(sc)
     x = initial_state(sc, cfg)[0:N_PLANT].copy()  # the plant: p, q, v_r, ω
@@ -43,7 +43,7 @@ def own_loop(sc, fix_every=1):
     work = np.empty((5, N_PLANT))
     current = np.empty(3)
     rows = []
-    step, k = 0, 0
+    step, k, inside = 0, 0, 0
     while True:
         t = step * dt
         current_into(t, cfg.current_table, current)
@@ -54,7 +54,10 @@ def own_loop(sc, fix_every=1):
         m = Measurement.from_fix(fix, x[7:10], x[10:13], x[3:7], current_ned_mps=known)
         cmd = controller.step(m, period)
         rows.append(np.concatenate([[t], x, cmd.tau, [cmd.range_m, fix is not None]]))
-        if cmd.range_m < sc.stop_radius:
+        # the simulator's stop rule: the law's range inside the stop radius at
+        # stop_confirmations consecutive instants
+        inside = inside + 1 if cmd.range_m < sc.stop_radius else 0
+        if inside >= sc.stop_confirmations:
             return np.array(rows), True
         if step >= cfg.n_steps:
             return np.array(rows), False

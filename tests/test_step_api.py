@@ -311,3 +311,14 @@ def test_derivative_and_the_standalone_observer_check_their_inputs():
         with pytest.raises(ValueError, match=f"^{field}:"):
             obs.step(*args)
     assert obs.state is None
+
+
+def test_own_loop_follows_the_stop_confirmations_rule():
+    """simulation.stop_confirmations = 3: the example stops where the simulator does, two
+    control instants after the first one inside (the noise-free range only decreases)."""
+    base = own_loop.sampled(load_scenario("paper-1"))
+    sc = dataclasses.replace(base, log_every=base.control_steps, stop_confirmations=3)
+    traj = simulate(sc)
+    log, arrived = own_loop.own_loop(sc)
+    assert arrived and len(log) == traj.data.shape[0] == 4583 + 2
+    np.testing.assert_allclose(log[-1, 1:4], traj.columns("x", "y", "z")[-1], rtol=1e-9)

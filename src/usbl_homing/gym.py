@@ -49,7 +49,9 @@ class HomingEnv(gymnasium.Env):
     Σ action² × period (s); on termination + ``w_arrival`` if arrived, - ``w_arrival`` if
     stopped short or diverged.
     Termination, as the simulator's verdicts: the vehicle believes it is inside the stop
-    radius (a fresh fix's range below it): "arrived" if the true range is inside, else
+    radius (the ranges of ``simulation.stop_confirmations`` consecutive fresh fixes below
+    it; instants without a fix leave the count as it is): "arrived" if the true range is
+    inside, else
     "stopped-short"; "diverged" when the state is non-finite or an observation leaves its
     bounds. Truncation at t_max ("timeout"). ``info``: t, status (None while running),
     true_range_m, the plant state (13), the episode's seed and drawn values.
@@ -116,6 +118,7 @@ class HomingEnv(gymnasium.Env):
         self.step_index = 0
         self.ping_steps = cfg.sensors.ping_steps or cfg.control_steps
         self.status = None
+        self.inside = 0  # consecutive fresh fixes inside the stop radius
         self.seed_used, self.drawn = seed, drawn
         self._link_events()
         obs = self._observe()
@@ -188,7 +191,10 @@ class HomingEnv(gymnasium.Env):
         else:
             reward += w_progress * (self.range_true - rng_new)
             self.range_true = rng_new
-            if obs["usbl_fix_fresh"] and np.linalg.norm(obs["usbl_fix_m"]) < c.stop_radius:
+            if obs["usbl_fix_fresh"]:  # stop_confirmations consecutive fixes inside
+                inside = np.linalg.norm(obs["usbl_fix_m"]) < c.stop_radius
+                self.inside = self.inside + 1 if inside else 0
+            if self.inside >= c.stop_confirmations:
                 terminated = True
                 self.status = "arrived" if rng_new <= c.stop_radius else "stopped-short"
                 reward += w_arrival if self.status == "arrived" else -w_arrival
