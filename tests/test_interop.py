@@ -269,3 +269,11 @@ def test_the_docs_topic_tables_are_the_code_s():
     for topic, kind, frame, _ in TOPICS + REPLAY_TOPICS:
         line = next(x for x in doc.splitlines() if x.startswith(f"| `{topic}` |"))
         assert f"`{kind}`" in line and frame.split(" ")[0] in line
+
+
+def test_export_refuses_a_log_without_the_needed_columns_and_leaves_no_bag(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "run.csv").write_text("t,x,y,z\n0,0,0,50\n0.1,0.2,0,50\n")
+    with pytest.raises(ScenarioError, match=r"^RUN_DIR: .* lacks the columns qw, qx"):
+        export_rosbag2(tmp_path / "run", tmp_path / "bag", scenario="paper-1")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]

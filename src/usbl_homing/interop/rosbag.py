@@ -8,6 +8,7 @@ run the right way up. Time stamps are the run's clock (t = 0 s is the bag's epoc
 
 import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,10 @@ BODY_FLU = "base_link"
 Q_ENU_NED = (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)
 Q_FLU_FRD = (1.0, 0.0, 0.0, 0.0)
 
+REQUIRED_COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "u", "v", "w", "ur", "vr", "wr",
+                    "p", "q", "r", "tau_u", "tau_p", "tau_q", "tau_r", "vc_n", "vc_e", "vc_d",
+                    "vc_hat_n", "vc_hat_e", "vc_hat_d", "z1", "z2", "z3_x", "z3_y", "z3_z",
+                    "z4_x", "z4_y", "z4_z", "V2")
 ERROR_LABELS = ("z1", "z2", "z3_x", "z3_y", "z3_z", "z4_x", "z4_y", "z4_z", "V2")
 
 # (topic, type, frame, what): one row per topic of an exported run (docs/interop.md).
@@ -220,10 +225,19 @@ def export_rosbag2(run_dir, out, scenario=None):
         raise ScenarioError(f"--out: {out} exists; rosbag2 writes a new directory")
     runs = _runs_of(run_dir)
     targets = _transponders(run_dir, [p for p, _, _ in runs], scenario)
+    for prefix, cols, _ in runs:
+        missing = [c for c in REQUIRED_COLUMNS if c not in cols]
+        if missing:
+            raise ScenarioError(f"RUN_DIR: the log of run {prefix or run_dir} lacks the "
+                                f"columns {', '.join(missing)}")
     ts = typestore()
     mk = _Messages(ts)
     count = 0
-    with Writer(out, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(f".{out.name}.partial")  # renamed into place when complete
+    if partial.exists():
+        shutil.rmtree(partial)
+    with Writer(partial, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
         conns = {}
 
         def put(topic, msg, ns):
@@ -235,6 +249,11 @@ def export_rosbag2(run_dir, out, scenario=None):
 
         for (prefix, cols, _), target in zip(runs, targets):
             _write_run(put, mk, prefix, cols, target)
+    partial.rename(out)
+    mcap = next(out.glob("*.mcap"))  # the storage file is named after the directory
+    mcap.rename(out / f"{out.name}.mcap")
+    meta = out / "metadata.yaml"
+    meta.write_text(meta.read_text().replace(mcap.name, f"{out.name}.mcap"))
     return count
 
 
