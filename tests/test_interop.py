@@ -277,3 +277,55 @@ def test_export_refuses_a_log_without_the_needed_columns_and_leaves_no_bag(tmp_p
     with pytest.raises(ScenarioError, match=r"^RUN_DIR: .* lacks the columns qw, qx"):
         export_rosbag2(tmp_path / "run", tmp_path / "bag", scenario="paper-1")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_replay_of_bearing_elevation_and_array_frame_fixes_with_a_lever_arm(tmp_path):
+    """The array on the nose (mount [2.5, 0.3, -0.2] m): the exported body-frame fixes are
+    rewritten as a USBL would send them, about the array's centre, once as bearing,
+    elevation and range (Float64MultiArray) and once as a PointStamped in the array frame.
+    Both replays add the lever arm back and give the logged commands."""
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
+    from usbl_homing.interop.rosbag import _Messages, typestore
+    from usbl_homing.usbl import ReceiverArray
+
+    mount = np.array([2.5, 0.3, -0.2])
+    base = sampled_every_period("paper-1", t_max=30.0)
+    sc = dataclasses.replace(base, array=ReceiverArray(base.array.receivers_m, mount))
+    traj, bag = exported(tmp_path, sc)
+    ts = typestore()
+    mk = _Messages(ts)
+    with Reader(bag) as r, Writer(tmp_path / "usbl", version=8,
+                                  storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {c.id: w.add_connection(c.topic, c.msgtype, typestore=ts)
+                 for c in r.connections}
+        angles = w.add_connection("/usbl/bearing", "std_msgs/msg/Float64MultiArray",
+                                  typestore=ts)
+        local = w.add_connection("/usbl/array_fix", "geometry_msgs/msg/PointStamped",
+                                 typestore=ts)
+        for c, ns, raw in r.messages():
+            w.write(conns[c.id], ns, raw)
+            if c.topic != "/usbl/fix":
+                continue
+            p = ts.deserialize_cdr(raw, c.msgtype).point
+            e_a = np.array([p.x, p.y, p.z]) - mount
+            rho = np.linalg.norm(e_a)
+            m = mk.multiarray([np.arctan2(e_a[1], e_a[0]), np.arcsin(e_a[2] / rho), rho],
+                              ("bearing_rad", "elevation_rad", "range_m"))
+            w.write(angles, ns, ts.serialize_cdr(m, m.__msgtype__))
+            w.write(local, ns, ts.serialize_cdr(mk.point_stamped(ns, "usbl_frd", e_a),
+                                                "geometry_msgs/msg/PointStamped"))
+    text = TOPICS_TOML.read_text()
+    by_angles = tmp_path / "angles.toml"
+    point = 'topic = "/usbl/fix"\ntype = "geometry_msgs/msg/PointStamped"'
+    array = 'topic = "/usbl/bearing"\ntype = "std_msgs/msg/Float64MultiArray"'
+    by_angles.write_text(text.replace(point, array).replace('frame = "body" ', '# '))
+    in_array = tmp_path / "array.toml"
+    in_array.write_text(text.replace('topic = "/usbl/fix"', 'topic = "/usbl/array_fix"')
+                        .replace('frame = "body"', 'frame = "array"'))
+    ref = traj.columns(*TAU, "rho")
+    scale = np.maximum(np.abs(ref).max(axis=0), 1.0)
+    for topics in (by_angles, in_array):
+        rows, summary = replay(tmp_path / "usbl", read_topics(topics), sc)
+        assert summary["commanded"] == len(ref) == 301
+        assert (np.abs(as_array(rows, TAU + ("rho",)) - ref) / scale).max() < 1e-9

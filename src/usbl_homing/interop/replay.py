@@ -98,7 +98,10 @@ class _Stream:
             raise ScenarioError(f"{name}.type: the bag's {spec['topic']} is {msgtype}, not "
                                 f"{spec['type']}")
         get = EXTRACT[name][spec["type"]]
-        rows = sorted((stamp_ns(m), get(m)) for _, m in records)
+        # header stamps (sensor time); a type without a header (Float64MultiArray): the
+        # bag's receive time
+        rows = sorted((stamp_ns(m) if hasattr(m, "header") else ns, get(m))
+                      for ns, m in records)
         self.name = name
         self.stamps = np.array([r[0] for r in rows], dtype=np.int64)
         self.values = np.array([r[1] for r in rows], dtype=float).reshape(len(rows), -1)
