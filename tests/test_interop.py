@@ -242,6 +242,8 @@ def test_campaign_logged_runs_export_one_namespace_each(tmp_path):
     from usbl_homing.campaign import run_campaign, write_campaign
 
     text = SAMPLED_PAPER1.replace("t_max_s = 1500.0", "t_max_s = 10.0")
+    (tmp_path / "fixed.toml").write_text(text.replace(  # no drawn target, not paper-1's
+        "position_ned_m = [500.0, 500.0, 500.0]", "position_ned_m = [450.0, 520.0, 480.0]"))
     text += '\n[random]\ntarget_position_ned_m = { uniform = [[400, 400, 400], [600, 600, 600]] }\n'
     (tmp_path / "c.toml").write_text(text)
     res = run_campaign(str(tmp_path / "c.toml"), 2, seed=3, workers=1, log_period=1.0,
@@ -260,6 +262,14 @@ def test_campaign_logged_runs_export_one_namespace_each(tmp_path):
         drawn = [res.rows[k][f"target_position_ned_m_{i}"] for i in range(3)]
         p = msgs[f"/run_{k:04d}/transponder"][0].point
         assert [p.x, p.y, p.z] == drawn
+    # a campaign without a drawn target: the transponder of its own (saved) scenario
+    res = run_campaign(str(tmp_path / "fixed.toml"), 1, seed=3, workers=1, log_period=1.0,
+                       progress=False, out_dir=tmp_path / "camp2")
+    write_campaign(tmp_path / "camp2", res, plots=False)
+    export_rosbag2(tmp_path / "camp2", tmp_path / "bag2")
+    p = next(m.ros_msg.point for m in read_ros2_messages(
+        next((tmp_path / "bag2").glob("*.mcap")), topics=["/run_0000/transponder"]))
+    assert [p.x, p.y, p.z] == [450.0, 520.0, 480.0]
 
 
 def test_the_docs_topic_tables_are_the_code_s():
@@ -329,3 +339,18 @@ def test_replay_of_bearing_elevation_and_array_frame_fixes_with_a_lever_arm(tmp_
         rows, summary = replay(tmp_path / "usbl", read_topics(topics), sc)
         assert summary["commanded"] == len(ref) == 301
         assert (np.abs(as_array(rows, TAU + ("rho",)) - ref) / scale).max() < 1e-9
+
+
+def test_export_refuses_a_scenario_whose_transponder_is_not_the_runs(paper1_bag, tmp_path):
+    """A wrong --scenario (here paper-1 with the transponder moved by 1 m): the log's true
+    range disagrees with its transponder, so the export refuses instead of drawing it wrong."""
+    run_dir = paper1_bag[2].parent / "run"
+    moved = tmp_path / "moved.toml"
+    moved.write_text(SAMPLED_PAPER1.replace("position_ned_m = [500.0, 500.0, 500.0]",
+                                            "position_ned_m = [501.0, 500.0, 500.0]"))
+    with pytest.raises(ScenarioError, match=r"^--scenario: the transponder \[501.0, 500.0, "
+                                            r"500.0\] of the scenario .* does not match"):
+        export_rosbag2(run_dir, tmp_path / "bag", scenario=str(moved))
+    assert not (tmp_path / "bag").exists()
+    moved.write_text(SAMPLED_PAPER1)
+    assert export_rosbag2(run_dir, tmp_path / "bag", scenario=str(moved)) > 0

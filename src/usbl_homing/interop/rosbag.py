@@ -182,7 +182,8 @@ def _runs_of(run_dir):
 
 def _transponders(run_dir, prefixes, scenario):
     """The transponder of each run: a campaign's drawn target, else the scenario's (the one
-    given, else the preset named in summary.json / campaign.json)."""
+    given, else the campaign's own from its settings, else the preset named in
+    summary.json)."""
     d = Path(run_dir)
     drawn = {}
     if (d / "campaign.csv").is_file():
@@ -194,6 +195,12 @@ def _transponders(run_dir, prefixes, scenario):
                     [row[f"target_position_ned_m_{i}"] for i in range(3)], float)
     if all(p in drawn for p in prefixes):
         return [drawn[p] for p in prefixes]
+    settings = d / "campaign-settings.json"  # a campaign keeps its parsed scenario
+    if scenario is None and settings.is_file():
+        source = json.loads(settings.read_text()).get("scenario")
+        if isinstance(source, dict):
+            sc = load_scenario(source)
+            return [drawn.get(p, np.asarray(sc.target_ned, float)) for p in prefixes]
     if scenario is None:
         meta = d / "summary.json" if (d / "summary.json").is_file() else d / "campaign.json"
         name = None
@@ -213,6 +220,21 @@ def _transponders(run_dir, prefixes, scenario):
     return [drawn.get(p, np.asarray(sc.target_ned, float)) for p in prefixes]
 
 
+def _check_transponder(run, cols, target, scenario):
+    """The log's true range (column ``true_range``) must be |target - p| at every row: a
+    scenario that is not the run's is refused, not exported with a wrong transponder."""
+    if "true_range" not in cols:
+        return
+    p = np.column_stack([cols["x"], cols["y"], cols["z"]])
+    rng = np.linalg.norm(target - p, axis=1)
+    err = np.max(np.abs(rng - cols["true_range"]) / np.maximum(cols["true_range"], 1.0))
+    if err > 1e-9:
+        src = f"the scenario {scenario!r}" if scenario is not None else "the preset it names"
+        raise ScenarioError(f"--scenario: the transponder {np.round(target, 3).tolist()} of "
+                            f"{src} does not match the log of run {run} (its true range "
+                            f"differs by up to {err:.2g} relative); give the run's scenario")
+
+
 def export_rosbag2(run_dir, out, scenario=None):
     """Write the run (or the campaign's logged runs, one topic namespace /run_KKKK each) in
     ``run_dir`` as a rosbag2 directory ``out`` with MCAP storage. Returns the number of
@@ -225,6 +247,8 @@ def export_rosbag2(run_dir, out, scenario=None):
         raise ScenarioError(f"--out: {out} exists; rosbag2 writes a new directory")
     runs = _runs_of(run_dir)
     targets = _transponders(run_dir, [p for p, _, _ in runs], scenario)
+    for (prefix, cols, _), target in zip(runs, targets):
+        _check_transponder(prefix or str(run_dir), cols, target, scenario)
     for prefix, cols, _ in runs:
         missing = [c for c in REQUIRED_COLUMNS if c not in cols]
         if missing:
