@@ -114,3 +114,16 @@ def test_make_by_module_path_registers_the_env():
     env = gymnasium.make("usbl_homing.gym:" + ENV_ID, scenario="paper-3")
     obs, _ = env.reset(seed=0)
     assert env.observation_space.contains(obs) and obs["usbl_fix_fresh"] == 1
+
+
+def test_a_non_finite_or_out_of_bounds_state_ends_the_episode_as_diverged():
+    env = HomingEnv("paper-3")
+    env.reset(seed=0)
+    env.x[10] = np.nan  # the plant blew up (white box)
+    obs, reward, terminated, truncated, info = env.step(np.zeros(4))
+    assert terminated and not truncated and info["status"] == "diverged"
+    assert env.observation_space.contains(obs) and reward == -100.0
+    env.reset(seed=0)
+    env.x[12] = 50.0  # yaw rate beyond the observation's ±10 rad/s
+    obs, reward, terminated, _, info = env.step(np.zeros(4))
+    assert terminated and info["status"] == "diverged" and env.observation_space.contains(obs)

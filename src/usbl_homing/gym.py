@@ -53,7 +53,9 @@ class HomingEnv(gymnasium.Env):
     it; instants without a fix leave the count as it is): "arrived" if the true range is
     inside, else
     "stopped-short"; "diverged" when the state is non-finite or an observation leaves its
-    bounds. Truncation at t_max ("timeout"). ``info``: t, status (None while running),
+    bounds (that step's observation is then held inside the bounds, or zeros when
+    non-finite: it is the episode's end, not a measurement). Truncation at t_max
+    ("timeout"). ``info``: t, status (None while running),
     true_range_m, the plant state (13), the episode's seed and drawn values.
     """
 
@@ -158,6 +160,10 @@ class HomingEnv(gymnasium.Env):
             obs["current_ned_mps"] = self.vc.copy()
         return obs
 
+    def _zero_observation(self):
+        return {k: (0 if isinstance(sp, spaces.Discrete) else np.zeros(sp.shape))
+                for k, sp in self.observation_space.spaces.items()}
+
     def _info(self):
         return {"t": self.step_index * self.cfg.dt, "status": self.status,
                 "true_range_m": self._true_range(), "state": self.x.copy(),
@@ -178,16 +184,16 @@ class HomingEnv(gymnasium.Env):
             self._link_events()
         w_progress, w_effort, w_arrival = self.weights
         finite = bool(np.all(np.isfinite(self.x)))
-        obs = self._observe() if finite else self.observation_space.sample() * 0
+        obs = self._observe() if finite else self._zero_observation()
         rng_new = self._true_range() if finite else np.nan
         reward = -w_effort * float(a @ a) * self.period
         terminated = False
         if not finite or not self.observation_space.contains(obs):
             self.status, terminated = "diverged", True
             reward -= w_arrival
-            obs = {k: (np.clip(v, sp.low, sp.high) if isinstance(sp, spaces.Box) else v)
-                   for (k, v), sp in zip(obs.items(), self.observation_space.values())} \
-                if finite else obs
+            sp = self.observation_space.spaces  # the last observation, held in its bounds
+            obs = {k: (np.clip(v, sp[k].low, sp[k].high) if isinstance(sp[k], spaces.Box)
+                       else v) for k, v in obs.items()}
         else:
             reward += w_progress * (self.range_true - rng_new)
             self.range_true = rng_new
