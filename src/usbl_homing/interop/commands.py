@@ -53,7 +53,8 @@ def _export(args):
     from .rosbag import export_rosbag2
 
     n = export_rosbag2(args.run_dir, args.out, scenario=args.scenario)
-    print(f"exported {args.run_dir}: {n} messages -> {args.out} (rosbag2, MCAP)")
+    if not getattr(args, "quiet", False):
+        print(f"exported {args.run_dir}: {n} messages -> {args.out} (rosbag2, MCAP)")
     return 0
 
 
@@ -71,6 +72,8 @@ def _replay(args):
                else "the law would not have decided arrival")
     gaps = ", ".join(f"{k} {n}" for kind in ("missing", "stale")
                      for k, n in summary[kind].items())
+    if getattr(args, "quiet", False):
+        return 0
     print(f"replayed {args.bag}: {summary['commanded']}/{summary['instants']} control instants "
           f"commanded, {summary['fixes_used']} fixes used"
           f"{'; missing/stale: ' + gaps if gaps else ''}; {decided} -> {args.out}")
