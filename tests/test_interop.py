@@ -118,6 +118,7 @@ def test_bag_read_by_an_independent_reader_has_the_documented_topics_and_frames(
             odom.append(m.ros_msg)
         elif m.channel.topic == "/tf_static":
             static = m.ros_msg
+            assert "durability: 1" in m.channel.metadata["offered_qos_profiles"]  # latched
     assert seen == {t: kind for t, kind, _, _ in TOPICS}
     o = odom[100]
     assert (o.header.frame_id, o.child_frame_id) == ("map_ned", "base_link_frd")

@@ -220,6 +220,19 @@ def _transponders(run_dir, prefixes, scenario):
     return [drawn.get(p, np.asarray(sc.target_ned, float)) for p in prefixes]
 
 
+def _latched_qos():
+    """/tf_static's QoS as tf2 publishes it (reliable, transient local, keep last 1), so that
+    ``ros2 bag play`` latches it for late subscribers."""
+    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                    QosReliability, QosTime)
+
+    never = QosTime(sec=0, nsec=0)
+    return Qos(history=QosHistory.KEEP_LAST, depth=1, reliability=QosReliability.RELIABLE,
+               durability=QosDurability.TRANSIENT_LOCAL, deadline=never, lifespan=never,
+               liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=never,
+               avoid_ros_namespace_conventions=False)
+
+
 def _check_transponder(run, cols, target, scenario):
     """The log's true range (column ``true_range``) must be |target - p| at every row: a
     scenario that is not the run's is refused, not exported with a wrong transponder."""
@@ -267,7 +280,9 @@ def export_rosbag2(run_dir, out, scenario=None):
         def put(topic, msg, ns):
             nonlocal count
             if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msg.__msgtype__, typestore=ts)
+                qos = (_latched_qos(),) if topic.endswith("/tf_static") else ()
+                conns[topic] = writer.add_connection(topic, msg.__msgtype__, typestore=ts,
+                                                     offered_qos_profiles=qos)
             writer.write(conns[topic], ns, ts.serialize_cdr(msg, msg.__msgtype__))
             count += 1
 
