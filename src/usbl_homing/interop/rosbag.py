@@ -41,9 +41,10 @@ TOPICS = (
      "pose (NED position, body-to-NED attitude); twist in the body frame: velocity over "
      "ground [u, v, w] and angular velocity [p, q, r]"),
     ("/imu", "sensor_msgs/msg/Imu", BODY_FRD,
-     "attitude (body to NED) and gyro ω; no acceleration (covariance[0] = -1)"),
+     "attitude (body to NED) and angular velocity ω (the log's true values); no "
+     "acceleration (covariance[0] = -1)"),
     ("/dvl/velocity_water", "geometry_msgs/msg/TwistStamped", BODY_FRD,
-     "DVL water-track velocity v_r (linear; angular 0)"),
+     "water-relative velocity v_r, as a DVL's water track (true; linear, angular 0)"),
     ("/usbl/fix", "geometry_msgs/msg/PointStamped", BODY_FRD,
      "the USBL fix the law used, e of eq. (24) about the body origin (fresh fixes only)"),
     ("/homing/target_body", "geometry_msgs/msg/PointStamped", BODY_FRD,
