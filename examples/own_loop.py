@@ -22,7 +22,7 @@ from usbl_homing.controller import HomingController, Measurement
 from usbl_homing.rotations import quat_to_rotmat
 from usbl_homing.runner import initial_state, loop_config
 from usbl_homing.scenario import load_scenario
-from usbl_homing.simulation import current_into, rk4_plant_inplace
+from usbl_homing.simulation import current_derivatives, current_step_mean, rk4_plant_inplace
 from usbl_homing.vehicle import N_PLANT
 
 LOG_COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "ur", "vr", "wr", "p", "q", "r",
@@ -46,12 +46,15 @@ def own_loop(sc, fix_every=1):
     step, k, inside = 0, 0, 0
     while True:
         t = step * dt
-        current_into(t, cfg.current_table, current)
         fix = None
         if k % fix_every == 0:  # the USBL's position fix, body frame about the body origin
             fix = quat_to_rotmat(x[3:7]).T @ (target - x[0:3])
-        known = current.copy() if sc.current_mode == "known" else None
-        m = Measurement.from_fix(fix, x[7:10], x[10:13], x[3:7], current_ned_mps=known)
+        told = {}  # a law told the current gets it with its rates (NED)
+        if sc.current_mode == "known":
+            c, c_dot, c_ddot = current_derivatives(t, cfg.current_table)
+            told = dict(current_ned_mps=c, current_rate_ned_mps2=c_dot,
+                        current_accel_ned_mps3=c_ddot)
+        m = Measurement.from_fix(fix, x[7:10], x[10:13], x[3:7], **told)
         cmd = controller.step(m, period)
         rows.append(np.concatenate([[t], x, cmd.tau, [cmd.range_m, fix is not None]]))
         # the simulator's stop rule: the law's range inside the stop radius at
@@ -62,7 +65,7 @@ def own_loop(sc, fix_every=1):
         if step >= cfg.n_steps:
             return np.array(rows), False
         for _ in range(n_sub):  # zero-order hold of τ over the period
-            current_into(step * dt + 0.5 * dt, cfg.current_table, current)
+            current_step_mean(step * dt, dt, cfg.current_table, current)  # RK4's mean
             rk4_plant_inplace(x, cmd.tau, dt, cfg.veh_plant, current, work)
             step += 1
         k += 1

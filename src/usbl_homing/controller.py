@@ -17,6 +17,7 @@ from .observer import observer_derivative, observer_step
 from .sensors import no_sensor_noise, predict_step, saturate_inplace
 from .rotations import cross, matTvec, norm3, quat_to_rotmat, rotate_vector
 from .runner import gain_arrays
+from .simulation import ESTIMATE_RATES
 from .usbl import estimate_position
 from .vehicle import ParameterError
 
@@ -80,8 +81,11 @@ class Measurement:
     (no fix this sample: the law then runs on its prediction ê).
     ``velocity_water_mps``: DVL water-track velocity v_r; ``angular_velocity_radps``: gyro ω;
     ``attitude_quat``: AHRS body-to-NED unit quaternion [w, x, y, z]; ``current_ned_mps``: the
-    current, when the law is told it ("known" mode); ``fix_age_s``: how long before this
-    sample the fix was taken (s, >= 0; the law brings it forward, as the simulator does)."""
+    current, when the law is told it ("known" mode), with, for a current that varies, its
+    first and second time derivatives in NED ``current_rate_ned_mps2`` and
+    ``current_accel_ned_mps3`` (zero when not given: a current constant in NED);
+    ``fix_age_s``: how long before this sample the fix was taken (s, >= 0; the law brings
+    it forward, as the simulator does)."""
 
     tdoa_s: np.ndarray
     range_m: float
@@ -89,6 +93,8 @@ class Measurement:
     angular_velocity_radps: np.ndarray
     attitude_quat: np.ndarray
     current_ned_mps: np.ndarray = None
+    current_rate_ned_mps2: np.ndarray = None
+    current_accel_ned_mps3: np.ndarray = None
     position_body_m: np.ndarray = None
     fix_age_s: float = 0.0
 
@@ -125,8 +131,9 @@ class Measurement:
             raise ParameterError("attitude_quat", f"must be a unit quaternion [w, x, y, z], "
                                                   f"got norm {n:.9g}")
         put("attitude_quat", q)
-        if self.current_ned_mps is not None:
-            put("current_ned_mps", _vector("current_ned_mps", self.current_ned_mps, 3))
+        for name in ("current_ned_mps", "current_rate_ned_mps2", "current_accel_ned_mps3"):
+            if getattr(self, name) is not None:
+                put(name, _vector(name, getattr(self, name), 3))
         age = _finite("fix_age_s", self.fix_age_s)
         if age < 0.0:
             raise ParameterError("fix_age_s", f"must be >= 0 s, got {age}")
@@ -138,12 +145,14 @@ class Measurement:
 
     @classmethod
     def from_fix(cls, position_body_m, velocity_water_mps, angular_velocity_radps,
-                 attitude_quat, current_ned_mps=None, fix_age_s=0.0):
+                 attitude_quat, current_ned_mps=None, fix_age_s=0.0, **current_rates):
         """A sample with the USBL fix as a position: e of eq. (24), the transponder in the
         body frame about the body origin (the array's lever arm already removed), m.
-        ``position_body_m=None``: no fix this sample."""
+        ``position_body_m=None``: no fix this sample. ``current_rates``: optionally
+        ``current_rate_ned_mps2``, ``current_accel_ned_mps3``."""
         return cls(None, None, velocity_water_mps, angular_velocity_radps, attitude_quat,
-                   current_ned_mps, position_body_m, fix_age_s)
+                   current_ned_mps, position_body_m=position_body_m, fix_age_s=fix_age_s,
+                   **current_rates)
 
     @classmethod
     def from_bearing_elevation(cls, bearing_rad, elevation_rad, range_m, velocity_water_mps,
@@ -197,7 +206,9 @@ class HomingController:
     """Sensor-based homing law (eqs. 6-13 / 20-22) with, optionally, the current observer (25).
 
     ``current``: "none" (Section IV), "known" (Section V-A: the measurement carries the
-    current) or "observer" (Sections V-B/C). The internal state is d2 (the free direction),
+    current) or "observer" (Sections V-B/C). ``estimate_rate`` (observer): the rate of v̂_c
+    fed to the law, "certainty-equivalence" (-S(ω)v̂_c) or "observer" (the whole rate of
+    (25)), as ``[observer] estimate_rate``. The internal state is d2 (the free direction),
     the quaternion-sign reference, and ê with v̂_c (the observer's, or the prediction between
     fixes). ``max_force_N`` / ``max_torque_Nm`` (optional): actuator limits; each channel of τ
     is then clipped to ±limit (``Command.clipped`` says which were), as the simulator's
@@ -205,11 +216,15 @@ class HomingController:
     """
 
     def __init__(self, gains, vehicle, array, current="none", k_obs=10.0,
-                 current_estimate0=None, free_direction="level", max_force_N=None,
-                 max_torque_Nm=None):
+                 current_estimate0=None, free_direction="level",
+                 estimate_rate="certainty-equivalence", max_force_N=None, max_torque_Nm=None):
         if current not in ("none", "known", "observer"):
             raise ParameterError("current", f"must be 'none', 'known' or 'observer', got "
                                             f"{current!r}")
+        if estimate_rate not in ESTIMATE_RATES:
+            raise ParameterError("estimate_rate", f"must be 'certainty-equivalence' or "
+                                                  f"'observer', got {estimate_rate!r}")
+        self.estimate_rate = estimate_rate
         self.k_obs = _positive("k_obs", k_obs)
         self.gains = gain_arrays(gains)
         self.vehicle = vehicle.arrays()
@@ -253,7 +268,7 @@ class HomingController:
             limits = dict(max_force_N=sc.vehicle.max_force_N,
                           max_torque_Nm=sc.vehicle.max_torque_Nm)
         return cls(sc.gains, sc.law_vehicle, sc.array, sc.current_mode, sc.k_obs,
-                   sc.current_estimate0_body, sc.free_direction0, **limits)
+                   sc.current_estimate0_body, sc.free_direction0, sc.estimate_rate, **limits)
 
     def measurement_from_bearing_elevation(self, bearing_rad, elevation_rad, range_m,
                                            velocity_water_mps, angular_velocity_radps,
@@ -293,17 +308,23 @@ class HomingController:
         obs0 = self.observer_state
         if obs0 is None:
             obs0 = np.concatenate([e, self._vc0])
+        # The current the law is told (body axes) and R^T of the NED current's first and
+        # second rates (homing.law_core; zero: constant in NED, v̇_c = -S(ω)v_c, eq. 65).
+        zero = np.zeros(3)
+        guard = self.current == "observer"  # the estimate guard is for estimates
+        c_rate = c_accel = zero
         if self.current == "known":
             if m.current_ned_mps is None:
                 raise ParameterError("current_ned_mps", "required when current = 'known'")
             v_c = matTvec(R, m.current_ned_mps)
-            vc_dot = -cross(omega, v_c)
+            if m.current_rate_ned_mps2 is not None:
+                c_rate = matTvec(R, m.current_rate_ned_mps2)
+            if m.current_accel_ned_mps3 is not None:
+                c_accel = matTvec(R, m.current_accel_ned_mps3)
         elif self.current == "observer":
-            v_c = obs0[3:6].copy()
-            vc_dot = -cross(omega, v_c)  # certainty equivalence, eq. (27) with (65)
+            v_c = obs0[3:6].copy()  # certainty equivalence (27) unless estimate_rate says
         else:
-            v_c = np.zeros(3)
-            vc_dot = np.zeros(3)
+            v_c = zero
         if m.has_fix and m.fix_age_s > 0.0:
             # The fix brought forward to now by ė = -v_r - v_c - S(ω)e (24), as the
             # simulator's sampled mode does with a late reply.
@@ -312,11 +333,15 @@ class HomingController:
             d = e / rho
             if self.observer_state is None:
                 obs0 = np.concatenate([e, self._vc0])
+        if self.current == "observer" and self.estimate_rate == "observer" and m.has_fix:
+            c_rate = -(e - obs0[0:3])  # the whole rate of (25): R^T ċ = -ẽ, as law_current
         d2 = self.d2
         if d2 is None:  # first sample: d20 (see homing.initial_free_direction)
             if isinstance(self.free_direction, str):
                 Vd = self.gains.Vd
-                used = guard_current(v_c, vc_dot, Vd, self.gains.current_limit)[0]
+                used = v_c
+                if guard or np.linalg.norm(v_c) >= Vd:
+                    used = guard_current(v_c, zero, Vd, self.gains.current_limit)[0]
                 r1 = reference_velocity(d, used, Vd)[0] / Vd  # R_e's first column, (6)/(20)
                 d2 = initial_free_direction(r1, R, self.free_direction == "level")
             else:
@@ -324,13 +349,14 @@ class HomingController:
                 if np.linalg.norm(np.cross(d2, d)) < 1e-6 * np.linalg.norm(d2):
                     raise ParameterError("free_direction", "must not be parallel to the first "
                                                            "fix's direction d(t0)")
-        return e, d, rho, R, v_r, omega, v_c, vc_dot, m.has_fix, obs0, d2
+        return e, d, rho, R, v_r, omega, v_c, (c_rate, c_accel, guard), m.has_fix, obs0, d2
 
     def _law(self, m):
-        e, d, rho, R, v_r, omega, v_c, vc_dot, fix, obs0, d2 = self._inputs(m)
+        e, d, rho, R, v_r, omega, v_c, rates, fix, obs0, d2 = self._inputs(m)
+        c_rate, c_accel, guard = rates
         tau, omega_g, q, z, V2, _, _, guarded = homing_law(
-            d, rho, v_r, v_c, vc_dot, omega, R, d2, self.q_ref, self.gains, self.vehicle,
-            np.zeros(3), False)
+            d, rho, v_r, v_c, c_rate, c_accel, omega, R, d2, self.q_ref, self.gains,
+            self.vehicle, np.zeros(3), False, guard)
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(omega_g))):
             raise ParameterError("measurement", "the law's output is not finite for this "
                                                 "sample (inputs far outside their range?)")

@@ -18,7 +18,7 @@ from .rotations import rotmat_to_quat
 from .runner import draw_random, initial_state, loop_config, plant_vehicle
 from .scenario import Scenario, load_scenario
 from .sensors import M_RECEIVED, N_LINK, N_METRICS, onboard_measurements
-from .simulation import current_into, deliver, ping, rk4_plant_inplace
+from .simulation import current_derivatives, current_step_mean, deliver, ping, rk4_plant_inplace
 from .vehicle import N_PLANT
 
 ENV_ID = "usbl-homing/Homing-v0"
@@ -41,8 +41,10 @@ class HomingEnv(gymnasium.Env):
       - ``velocity_water_mps`` (3,), in [-20, 20]: DVL water-track velocity v_r;
       - ``angular_velocity_radps`` (3,), in [-10, 10]: gyro ω;
       - ``attitude_quat`` (4,), in [-1, 1]: AHRS body-to-NED quaternion [w, x, y, z];
-      - ``current_ned_mps`` (3,), in [-20, 20]: only when the scenario's law is told the
-        current (``controller.current = "known"``).
+      - ``current_ned_mps`` (3,), in [-20, 20], ``current_rate_ned_mps2`` and
+        ``current_accel_ned_mps3`` (3,), in [-10, 10]: the current and its first two rates
+        (NED), only when the scenario's law is told the current (``controller.current =
+        "known"``).
     Action: Box([-1, 1]^4): τ = action × [max_force_N, max_torque_Nm (3)] of the vehicle,
     [τ_u, τ_p, τ_q, τ_r]; an action outside the box is refused (ValueError).
     Reward per step: ``w_progress`` × (decrease of the true range, m) - ``w_effort`` ×
@@ -97,6 +99,8 @@ class HomingEnv(gymnasium.Env):
                "attitude_quat": box(1.0, 4)}
         if sc.current_mode == "known":
             obs["current_ned_mps"] = box(20.0, 3)
+            obs["current_rate_ned_mps2"] = box(10.0, 3)
+            obs["current_accel_ned_mps3"] = box(10.0, 3)
         self.observation_space = spaces.Dict(obs)
         self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float64)
         self._episode = None
@@ -156,8 +160,10 @@ class HomingEnv(gymnasium.Env):
                "usbl_fix_age_s": np.array([age]), "velocity_water_mps": v_r,
                "angular_velocity_radps": omega, "attitude_quat": q}
         if self.sc.current_mode == "known":
-            current_into(t, c.current_table, self.vc)
-            obs["current_ned_mps"] = self.vc.copy()
+            cur, rate, accel = current_derivatives(t, c.current_table)
+            obs["current_ned_mps"] = np.array(cur)
+            obs["current_rate_ned_mps2"] = np.array(rate)
+            obs["current_accel_ned_mps3"] = np.array(accel)
         return obs
 
     def _zero_observation(self):
@@ -178,7 +184,7 @@ class HomingEnv(gymnasium.Env):
         c = self.cfg
         self.tau = a * self.max_tau
         for _ in range(c.control_steps):  # zero-order hold over the control period
-            current_into((self.step_index + 0.5) * c.dt, c.current_table, self.vc)
+            current_step_mean(self.step_index * c.dt, c.dt, c.current_table, self.vc)
             rk4_plant_inplace(self.x, self.tau, c.dt, c.veh_plant, self.vc, self.work)
             self.step_index += 1
             self._link_events()
@@ -223,7 +229,8 @@ class LawPolicy:
         self.period = env.period
         self.controller = HomingController(
             sc.gains, sc.law_vehicle, sc.array, sc.current_mode, sc.k_obs,
-            sc.current_estimate0_body, sc.free_direction0, max_force_N=env.max_tau[0],
+            sc.current_estimate0_body, sc.free_direction0, sc.estimate_rate,
+            max_force_N=env.max_tau[0],
             max_torque_Nm=env.max_tau[1:4])
         self.last_command = None
 
@@ -236,7 +243,9 @@ class LawPolicy:
         m = Measurement.from_fix(obs["usbl_fix_m"] if fresh else None,
                                  obs["velocity_water_mps"], obs["angular_velocity_radps"],
                                  obs["attitude_quat"], obs.get("current_ned_mps"),
-                                 float(obs["usbl_fix_age_s"][0]) if fresh else 0.0)
+                                 float(obs["usbl_fix_age_s"][0]) if fresh else 0.0,
+                                 current_rate_ned_mps2=obs.get("current_rate_ned_mps2"),
+                                 current_accel_ned_mps3=obs.get("current_accel_ned_mps3"))
         cmd = self.controller.step(m, self.period)
         self.last_command = cmd
         return np.clip(cmd.tau / self.max_tau, -1.0, 1.0)  # exact: τ is already clipped
