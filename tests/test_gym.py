@@ -127,3 +127,32 @@ def test_a_non_finite_or_out_of_bounds_state_ends_the_episode_as_diverged():
     env.x[12] = 50.0  # yaw rate beyond the observation's ±10 rad/s
     obs, reward, terminated, _, info = env.step(np.zeros(4))
     assert terminated and info["status"] == "diverged" and env.observation_space.contains(obs)
+
+
+def test_the_laws_policy_follows_the_simulator_under_a_varying_known_current():
+    """paper-2-known with a cubic series current (it varies, so the law needs its rates): the
+    env observes the current with its first two rates, and the policy's run is the
+    simulator's (first 60 s, 10 Hz, actuator limits)."""
+    import tomllib
+
+    from usbl_homing.scenario import preset_text
+
+    text = preset_text("paper-2-known").replace(
+        "velocity_ned_mps = [0.0, -1.0, 0.0]   # constant in NED (Section V)",
+        'model = "series"\ninterpolation = "cubic"\ntimes_s = [0.0, 20.0, 45.0, 70.0]\n'
+        "velocities_ned_mps = [[0.3, -1.1, 0.0], [0.45, -0.9, 0.1], [0.6, -0.6, 0.05], "
+        "[0.6, -0.3, -0.1]]").replace('mode = "continuous"', 'mode = "sampled"').replace(
+        "control_period_s = 0.01", "control_period_s = 0.1").replace(
+        "t_max_s = 1500.0", "t_max_s = 60.0")
+    sc = load_scenario(tomllib.loads(text))
+    sc = dataclasses.replace(sc, log_every=sc.control_steps,
+                             realism=dataclasses.replace(sc.realism, saturation=True))
+    traj = simulate(sc)
+    env = HomingEnv(sc)
+    out = rollout(env, seed=0, policy=LawPolicy(env))
+    assert np.abs(out[300][0]["current_rate_ned_mps2"]).max() > 1e-3  # it does vary
+    states = np.array([info["state"] for _, _, info in out])
+    sim = traj.columns("x", "y", "z", "qw", "qx", "qy", "qz", "ur", "vr", "wr", "p", "q", "r")
+    assert states.shape == sim.shape == (601, 13)
+    scale = np.maximum(np.abs(sim).max(axis=0), 1.0)
+    assert (np.abs(states - sim) / scale).max() < 1e-9
