@@ -212,6 +212,16 @@ class Trajectory:
     def columns(self, *names):
         return np.column_stack([self[n] for n in names])
 
+    def to_pandas(self):
+        """The log as a ``pandas.DataFrame``, one column per name of ``COLUMNS``, indexed by
+        ``t`` (s). Needs the optional extra: ``pip install 'usbl-homing[pandas]'``."""
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("Trajectory.to_pandas needs pandas: pip install "
+                              "'usbl-homing[pandas]'") from None
+        return pd.DataFrame(self.data, columns=list(COLUMNS)).set_index("t", drop=False)
+
     def summary(self):
         """Everything a run is judged by (SI units). ``status`` is judged on the true final
         range; ``final_range_m`` is what the vehicle believed (its last fix or prediction).
@@ -359,15 +369,28 @@ FIRST_SLICE_STEPS = 4096
 
 def simulate(sc, seed=0, log_every=None, interruptible=False, stop=None):
     """Run a validated Scenario until the vehicle believes it is inside the stop radius, or
-    to t_max; the returned Trajectory's ``status_name`` is judged on the truth.
+    to t_max; the returned Trajectory's ``status_name`` is judged on the truth. The loop is
+    compiled (paper-1: well under a second once compiled), so it suits sweeps in a notebook.
 
-    Everything random in the run (the [random] draws, a Gauss-Markov current, the drawn
-    parameters, every noise sample) comes from one generator seeded by ``seed``, in that
-    order. ``log_every`` overrides the scenario's logging decimation (plant steps per row).
+    ``sc``: a ``Scenario`` from ``scenario.load_scenario(name_or_path)`` (change fields with
+    ``dataclasses.replace``). Everything random in the run (the [random] draws, a
+    Gauss-Markov current, the drawn parameters, every noise sample) comes from one generator
+    seeded by ``seed``, in that order; the same seed gives the same run. ``log_every``
+    overrides the scenario's logging decimation (plant steps per row).
     The compiled loop runs in slices of about SLICE_WALL_S of wall time; with
     ``interruptible`` (main thread only), Ctrl-C ends the run at the end of the slice and
     returns what was done, with status "interrupted"; otherwise Ctrl-C acts as usual.
-    ``stop``: a threading.Event that, once set, does the same from another thread."""
+    ``stop``: a threading.Event that, once set, does the same from another thread.
+
+    Returns a ``Trajectory``: ``traj["x"]`` (any name of ``simulation.COLUMNS``),
+    ``traj.columns(...)``, ``traj.summary()`` (the metrics of summary.json),
+    ``traj.status_name``, ``traj.to_pandas()``, ``traj.final_state``. Example::
+
+        from usbl_homing.scenario import load_scenario
+        from usbl_homing.runner import simulate
+        traj = simulate(load_scenario("paper-1"))
+        print(traj.status_name, traj.summary()["time_to_reach_s"], traj["rho"][-1])
+    """
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     sc, drawn = draw_random(sc, rng)
     if log_every is not None:
