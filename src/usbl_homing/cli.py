@@ -3,6 +3,7 @@
 import argparse
 import sys
 
+from .interop import commands as _interop
 from .scenario import (ScenarioError, load_scenario, preset_text, scenario_presets,
                        vehicle_presets, vehicle_text)
 
@@ -25,6 +26,8 @@ def _parser():
     run.add_argument("scenario", help="a preset name (see 'scenarios') or a path to a .toml file")
     run.add_argument("--out", required=True, help="output directory")
     run.add_argument("--no-plots", action="store_true", help="skip the figures")
+    run.add_argument("--log-format", choices=("csv", "npz"), default="csv",
+                     help="run.csv (text, 17 digits) or run.npz (binary, exact, faster)")
     run.add_argument("--seed", type=_seed, default=0,
                      help="seed of the run's random generator (noise, drawn parameters; "
                           "default 0)")
@@ -52,6 +55,7 @@ def _parser():
                       help="runs per Dask task (default: automatic)")
     camp.add_argument("--no-plots", action="store_true")
     camp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _interop.add_parsers(sub)
     return p
 
 
@@ -130,7 +134,8 @@ def _cmd_run(args):
     sc = load_scenario(args.scenario)
     check_out_dir(args.out)  # before the run, not after it
     traj = simulate(sc, seed=args.seed, interruptible=True)
-    summary = write_run(args.out, traj, plots=not args.no_plots)
+    summary = write_run(args.out, traj, plots=not args.no_plots,
+                        log_format=getattr(args, "log_format", "csv"))
     if not args.quiet:
         print(run_line(sc.name, summary) + f" -> {args.out}")
     return traj.exit_code
@@ -219,6 +224,8 @@ def main(argv=None):
             return _cmd_campaign(args)
         if args.command == "paper":
             return _cmd_paper(args)
+        if args.command in _interop.COMMANDS:
+            return _interop.dispatch(args)
     except ScenarioError as exc:
         print(f"usbl-homing: error: {exc}", file=sys.stderr)
         return 2

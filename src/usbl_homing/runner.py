@@ -11,9 +11,10 @@ import numpy as np
 
 from .homing import GainArrays, guard_current, initial_free_direction, reference_velocity
 from .rotations import matTvec, quat_normalize, rotmat_from_euler_zyx, rotmat_to_quat
-from .simulation import (BELIEVED_INSIDE, C_STATUS, C_STEP, COLUMNS, CURRENT_MODES, MODES,
-                         N_STATE, NOT_FINITE, RUNNING, TIME_OUT, LoopConfig, advance,
-                         new_run_state, write_row)
+from .simulation import (BELIEVED_INSIDE, C_STATUS, C_STEP, COLUMNS, CURRENT_MODES,
+                         ESTIMATE_RATES, MODES, N_STATE, NOT_FINITE, RUNNING, TIME_OUT,
+                         LoopConfig, advance, current_at, current_pieces, new_run_state,
+                         write_row)
 from .checks import check_start
 from .plant_full import loop_arrays
 from .scenario import POLAR_START, CurrentWarning, ScenarioError
@@ -78,14 +79,18 @@ def plant_vehicle(sc, rng):
 
 
 def loop_config(sc, rng=None, current_table=None, vehicle=None):
+    """The compiled loop's inputs. ``current_table``: the current's samples [t, v_n, v_e, v_d]
+    (``CurrentModel.table``; drawn from ``rng`` when not given), interpolated as the scenario
+    says into ``simulation.current_pieces``."""
     n_steps = int(np.ceil(sc.t_max / sc.dt - 1e-9))
     if current_table is None:
         current_table = sc.current.table(sc.t_max, rng)
     veh = sc.vehicle if vehicle is None else vehicle
     return LoopConfig(
         target=np.asarray(sc.target_ned, float),
-        current_table=np.ascontiguousarray(current_table, dtype=float),
-        current_mode=CURRENT_MODES[sc.current_mode], k_obs=float(sc.k_obs),
+        current_table=current_pieces(current_table, sc.current.interpolation),
+        current_mode=CURRENT_MODES[sc.current_mode],
+        estimate_rate=ESTIMATE_RATES[sc.estimate_rate], k_obs=float(sc.k_obs),
         gains=gain_arrays(sc.gains), veh_plant=veh.arrays(),
         veh_law=sc.law_vehicle.arrays(), usbl=sc.array.arrays(),
         usbl_true=true_array(sc).arrays(), sensors=sensor_config(sc), mode=MODES[sc.mode],
@@ -116,14 +121,16 @@ def initial_state(sc, cfg=None):
     e, d, rho = estimate_position(delta, rho_a, cfg.usbl)
     if isinstance(sc.free_direction0, str):
         # R_e's first column at t0: v_r^O / V_d (= d without a current), eqs. (6), (20).
-        if sc.current_mode == "known":
-            v_c0 = R0.T @ sc.current.table(0.0)[0, 1:4]
-        elif sc.current_mode == "observer":
+        Vd = sc.gains.desired_speed
+        if sc.current_mode == "known":  # used as given inside the law's domain (App. G)
+            v_c0 = R0.T @ _plain(current_at)(0.0, cfg.current_table)[0]
+            if np.linalg.norm(v_c0) >= Vd:
+                v_c0 = _plain(guard_current)(v_c0, np.zeros(3), Vd, sc.gains.current_limit)[0]
+        elif sc.current_mode == "observer":  # an estimate: guarded
             v_c0 = np.asarray(sc.current_estimate0_body, float)
+            v_c0 = _plain(guard_current)(v_c0, np.zeros(3), Vd, sc.gains.current_limit)[0]
         else:
             v_c0 = np.zeros(3)
-        Vd = sc.gains.desired_speed
-        v_c0 = _plain(guard_current)(v_c0, np.zeros(3), Vd, sc.gains.current_limit)[0]
         r1 = _plain(reference_velocity)(d, v_c0, Vd)[0] / Vd
         d2 = _plain(initial_free_direction)(r1, R0, sc.free_direction0 == "level")
     else:
@@ -206,6 +213,16 @@ class Trajectory:
 
     def columns(self, *names):
         return np.column_stack([self[n] for n in names])
+
+    def to_pandas(self):
+        """The log as a ``pandas.DataFrame``, one column per name of ``COLUMNS``, indexed by
+        ``t`` (s). Needs the optional extra: ``pip install 'usbl-homing[pandas]'``."""
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("Trajectory.to_pandas needs pandas: pip install "
+                              "'usbl-homing[pandas]'") from None
+        return pd.DataFrame(self.data, columns=list(COLUMNS)).set_index("t", drop=False)
 
     def summary(self):
         """Everything a run is judged by (SI units). ``status`` is judged on the true final
@@ -354,15 +371,28 @@ FIRST_SLICE_STEPS = 4096
 
 def simulate(sc, seed=0, log_every=None, interruptible=False, stop=None):
     """Run a validated Scenario until the vehicle believes it is inside the stop radius, or
-    to t_max; the returned Trajectory's ``status_name`` is judged on the truth.
+    to t_max; the returned Trajectory's ``status_name`` is judged on the truth. The loop is
+    compiled (paper-1: well under a second once compiled), so it suits sweeps in a notebook.
 
-    Everything random in the run (the [random] draws, a Gauss-Markov current, the drawn
-    parameters, every noise sample) comes from one generator seeded by ``seed``, in that
-    order. ``log_every`` overrides the scenario's logging decimation (plant steps per row).
+    ``sc``: a ``Scenario`` from ``scenario.load_scenario(name_or_path)`` (change fields with
+    ``dataclasses.replace``). Everything random in the run (the [random] draws, a
+    Gauss-Markov current, the drawn parameters, every noise sample) comes from one generator
+    seeded by ``seed``, in that order; the same seed gives the same run. ``log_every``
+    overrides the scenario's logging decimation (plant steps per row).
     The compiled loop runs in slices of about SLICE_WALL_S of wall time; with
     ``interruptible`` (main thread only), Ctrl-C ends the run at the end of the slice and
     returns what was done, with status "interrupted"; otherwise Ctrl-C acts as usual.
-    ``stop``: a threading.Event that, once set, does the same from another thread."""
+    ``stop``: a threading.Event that, once set, does the same from another thread.
+
+    Returns a ``Trajectory``: ``traj["x"]`` (any name of ``simulation.COLUMNS``),
+    ``traj.columns(...)``, ``traj.summary()`` (the metrics of summary.json),
+    ``traj.status_name``, ``traj.to_pandas()``, ``traj.final_state``. Example::
+
+        from usbl_homing.scenario import load_scenario
+        from usbl_homing.runner import simulate
+        traj = simulate(load_scenario("paper-1"))
+        print(traj.status_name, traj.summary()["time_to_reach_s"], traj["rho"][-1])
+    """
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     sc, drawn = draw_random(sc, rng)
     if log_every is not None:
@@ -375,7 +405,11 @@ def simulate(sc, seed=0, log_every=None, interruptible=False, stop=None):
         if text:
             warnings.warn(text, CurrentWarning, stacklevel=2)
     st = new_run_state(initial_state(sc, cfg), np.array([1.0, 0.0, 0.0, 0.0]))
-    chunks = []
+    # One buffer for the whole log, as large as the run could need (bounded at load by
+    # checks.check_log_size): pages the run never writes are never touched, so the memory
+    # used is the log's own size, and the log is a view of it (no copy at the end).
+    buf = np.empty((cfg.n_steps // cfg.log_every + 3, len(COLUMNS)))
+    row = 0
     slice_steps = FIRST_SLICE_STEPS
     start = time.perf_counter()
     with _SigintFlag(interruptible) as flag:
@@ -383,20 +417,17 @@ def simulate(sc, seed=0, log_every=None, interruptible=False, stop=None):
                 stop is not None and stop.is_set()):
             begin = time.perf_counter()
             step_end = int(st.counters[C_STEP]) + slice_steps
-            log = np.empty((slice_steps // cfg.log_every + 2, len(COLUMNS)))
-            n = advance(st, cfg, log, rng, step_end)
-            chunks.append(log[:n])
+            row += advance(st, cfg, buf[row:], rng, step_end)
             took = time.perf_counter() - begin
             # aim the next slice at SLICE_WALL_S, growing at most 8x at a time
             slice_steps = int(min(8 * slice_steps, max(FIRST_SLICE_STEPS,
                                   slice_steps * SLICE_WALL_S / max(took, 1e-6))))
     if st.counters[C_STATUS] == RUNNING:  # interrupted: log the last instant too
-        log = np.empty((1, len(COLUMNS)))
-        write_row(log, 0, int(st.counters[C_STEP]) * cfg.dt, st, cfg.target,
+        write_row(buf, row, int(st.counters[C_STEP]) * cfg.dt, st, cfg.target,
                   cfg.current_table, cfg.current_mode)
-        chunks.append(log)
+        row += 1
     wall = time.perf_counter() - start
-    data = np.concatenate(chunks) if chunks else np.empty((0, len(COLUMNS)))
+    data = buf[:row]
     return Trajectory(scenario=sc.name, data=data, end=int(st.counters[C_STATUS]),
                       steps=int(st.counters[C_STEP]), wall_time_s=wall,
                       stop_radius_m=sc.stop_radius, r_min_m=sc.r_min, final_state=st.X,

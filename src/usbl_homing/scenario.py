@@ -186,6 +186,9 @@ FIELDS = [
        doc="gauss-markov: stationary std per axis"),
     _F("current.sample_period_s", "number", 10.0, low=1e-3, high=1e6, unit="s",
        doc="gauss-markov: sample period (at most 1e6 samples per run)"),
+    _F("current.interpolation", "choice", "linear", choices=("linear", "cubic"),
+       doc="series, gauss-markov: linear, or a C² (clamped) cubic spline, with which the "
+           "known-current law follows Appendix E exactly (docs/theory-currents.md)"),
     _F("current.times_s", "special", None, low=-1e9, high=1e9, unit="s",
        doc="series: strictly increasing sample times"),
     _F("current.velocities_ned_mps", "special", None, low=-20.0, high=20.0, unit="m/s",
@@ -207,6 +210,10 @@ FIELDS = [
        doc="k_obs of (25)"),
     _F("observer.initial_current_body_mps", "vector", [0.0, 0.0, 0.0], n=3, low=-20.0,
        high=20.0, unit="m/s", doc="v̂_c(0); ê(0) = e(0)"),
+    _F("observer.estimate_rate", "choice", "certainty-equivalence",
+       choices=("certainty-equivalence", "observer"),
+       doc="the rate of v̂_c in the law, eq. (27): -S(ω)v̂_c, or the whole rate of (25) "
+           "(docs/theory-currents.md)"),
     # simulation
     _F("simulation.mode", "choice", "continuous", choices=("continuous", "sampled"),
        doc="the paper's continuous loop, or sampled with a zero-order hold"),
@@ -491,7 +498,9 @@ class CurrentModel:
     Gauss-Markov process x with time constant τ and stationary standard deviation σ, sampled
     every T and interpolated linearly: x_{k+1} = e^{-T/τ} x_k + σ sqrt(1 - e^{-2T/τ}) w_k,
     x_0 ~ N(0, σ²), w_k ~ N(0, 1), drawn from the run's seeded generator. ``series``: the
-    user's samples (times_s, velocities_ned), interpolated linearly and held at the ends.
+    user's samples (times_s, velocities_ned), held at the ends. ``interpolation`` (series and
+    gauss-markov): ``linear`` or ``cubic`` (a C² clamped spline; see
+    ``simulation.current_pieces``).
     """
 
     model: str = "constant"
@@ -501,9 +510,10 @@ class CurrentModel:
     sample_period_s: float = 10.0
     times_s: np.ndarray = None
     velocities_ned: np.ndarray = None
+    interpolation: str = "linear"
 
     def table(self, t_max, rng=None):
-        """Rows [t, v_n, v_e, v_d] for ``simulation.current_at``."""
+        """The samples, rows [t, v_n, v_e, v_d] (``simulation.current_pieces`` interpolates)."""
         if self.model == "constant":
             return np.concatenate([[0.0], self.mean_ned])[None, :]
         if self.model == "series":
@@ -538,6 +548,7 @@ def _read_current(sec, t_max):
     mean = sec.get("velocity_ned_mps")
     if model == "constant":
         return CurrentModel(model=model, mean_ned=mean)
+    interpolation = sec.get("interpolation")
     if model == "gauss-markov":
         T = sec.get("sample_period_s")
         if t_max / T > 1e6:
@@ -545,7 +556,8 @@ def _read_current(sec, t_max):
                                 f"{t_max:g} s makes {t_max / T:.3g} samples (at most 1e6); "
                                 "use a longer period")
         return CurrentModel(model=model, mean_ned=mean, time_constant_s=sec.get("time_constant_s"),
-                            sigma_mps=sec.get("sigma_mps"), sample_period_s=T)
+                            sigma_mps=sec.get("sigma_mps"), sample_period_s=T,
+                            interpolation=interpolation)
     times = sec.raw("times_s")
     vels = sec.raw("velocities_ned_mps")
     try:
@@ -564,7 +576,43 @@ def _read_current(sec, t_max):
                             "[v_n, v_e, v_d] (one per current.times_s)")
     for x in vels.ravel():
         _number_of("current.velocities_ned_mps", float(x))
-    return CurrentModel(model=model, mean_ned=vels[0], times_s=times, velocities_ned=vels)
+    return CurrentModel(model=model, mean_ned=vels[0], times_s=times, velocities_ned=vels,
+                        interpolation=interpolation)
+
+
+def _near_limit_warning(current, current_mode, gains, speed_c, r_min):
+    """The text of a warning for a current at or above controller.current_limit V_d (below
+    V_d: a constant one at V_d is refused, a series warned by ``speed_warning``), or None.
+    ``speed_c``: the largest sampled speed; a cubic spline is also checked between samples."""
+    Vd, limit = gains.desired_speed, gains.current_limit
+    if speed_c >= Vd:  # refused, or already warned with its times
+        return None
+    between = ""
+    if current.model == "series" and current.interpolation == "cubic":
+        from .simulation import current_pieces
+        pieces = current_pieces(current.table(0.0), "cubic")
+        tau = np.linspace(0.0, 1.0, 33)[:, None] * np.diff(pieces[:, 0])[None, :]  # 33 x K
+        poly = [pieces[:-1, 1 + 3 * j:4 + 3 * j] for j in range(4)]  # K x 3 each
+        c = sum(poly[j][None, :, :] * tau[:, :, None] ** j for j in range(4))
+        spline_speed = float(np.max(np.linalg.norm(c, axis=2)))
+        if spline_speed > speed_c:
+            speed_c, between = spline_speed, " (the cubic spline, between samples)"
+    if current_mode == "none" or current.model == "gauss-markov" or speed_c < limit * Vd:
+        return None
+    head = (f"current: |v_c| reaches {speed_c:.4g} m/s{between}, at or above "
+            f"controller.current_limit x V_d = {limit * Vd:.4g} m/s")
+    if speed_c >= Vd:
+        return (f"{head} and V_d = {Vd:g} m/s (Appendix G): there the law scales the current "
+                f"it uses back to controller.current_limit x V_d; the theorems hold outside "
+                f"R_min = {r_min:.4g} m of (23) only while |v_c| < V_d")
+    tail = (f"the ground speed toward the target can fall to V_d - |v_c| = {Vd - speed_c:.3g} "
+            f"m/s; the theorems hold outside R_min = {r_min:.4g} m of (23)")
+    if current_mode == "known":
+        return (f"{head}: a known current is used as given (the guard is for estimates) and "
+                f"the law is defined while |v_c| < V_d = {Vd:g} m/s (Appendix G); {tail}")
+    return (f"{head}: the observer's estimate of it is scaled back to that speed by the "
+            f"estimate guard (eq. 27), so the law will not use the true current (raise "
+            f"controller.current_limit, < 1); {tail}")
 
 
 # ---------------------------------------------------------------- the scenario
@@ -809,6 +857,7 @@ class Scenario:
     realism: Realism
     random: dict  # name -> Distribution, what each run of a campaign draws
     source: dict  # the parsed TOML, as the user wrote it
+    estimate_rate: str = "certainty-equivalence"  # the v̂_c rate fed to the law, eq. (27)
     stop_confirmations: int = 1  # consecutive control instants inside before stopping
     plant: object = None  # plant_full.PlantSpec: [plant] model, [actuators] model
 
@@ -1075,6 +1124,7 @@ def _build(data, default_name, base_dir="."):
     obs = top.sub("observer")
     k_obs = obs.get("k_obs")
     vc_hat0 = obs.get("initial_current_body_mps")
+    estimate_rate = obs.get("estimate_rate")
     obs.finish()
 
     rnd = top.sub("random")
@@ -1084,6 +1134,9 @@ def _build(data, default_name, base_dir="."):
                     or drawn_current)
     r_min = vehicle.r_min(Vd, with_current=with_current)
     condition = "(23)" if with_current else "(14)"
+    near = _near_limit_warning(current, current_mode, gains, speed_c, r_min)
+    if near:
+        warnings.warn(near, CurrentWarning, stacklevel=3)
     stop_raw = sim.raw("stop_radius_m", "r_min")
     if stop_raw == "r_min":
         stop_radius = r_min
@@ -1117,6 +1170,7 @@ def _build(data, default_name, base_dir="."):
         k_obs=k_obs, current_estimate0_body=vc_hat0, mode=mode, dt=dt,
         control_period=control_period, t_max=t_max, stop_radius=stop_radius, r_min=r_min,
         log_every=log_every, realism=realism, random=random_spec, source=data,
+        estimate_rate=estimate_rate,
         stop_confirmations=stop_confirmations, plant=plant,
     )
     from .checks import check_scenario  # the load-time checks of the whole scenario
