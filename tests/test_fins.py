@@ -147,3 +147,13 @@ def test_scenario_errors_name_the_field():
                              "fin_max_rate_degps": 10.0})
     assert sc.plant.fin_max_angle == pytest.approx(np.deg2rad(15.0))
     assert sc.plant.fin_max_rate == pytest.approx(np.deg2rad(10.0))
+
+
+def test_gym_env_refuses_a_full_plant():
+    """The Gymnasium env steps the reduced plant itself: a full plant is refused, not
+    silently replaced."""
+    pytest.importorskip("gymnasium")
+    from usbl_homing.gym import HomingEnv
+    sc = scenario("monte-carlo", plant={"model": "full"}, uncertainty={"fraction": 0.0})
+    with pytest.raises(ValueError, match=r"plant\.model must be \"reduced\""):
+        HomingEnv(sc)
