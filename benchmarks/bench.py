@@ -1,12 +1,16 @@
-"""Speed of the compiled engine, measured side by side in one run and printed as ratios.
+"""Speed of the compiled engine against its goals, measured side by side in one run and
+printed as ratios (no timed assertions: machines are noisy; the machine and its load are
+printed first).
 
     python benchmarks/bench.py [--runs 1000] [--workers 2] [--quick]
 
-1. one paper-3 run, compiled against the same code uncompiled (NUMBA_DISABLE_JIT=1, in a
-   subprocess), on the same first 60 s of the run: plant steps per second of each;
-2. a campaign of N paper-3 runs (different seeds) on W local workers: wall time;
-3. the first run in a fresh environment (an empty numba cache, compile included) against a
-   later process that loads the cache.
+1. a campaign of N paper-3 runs on W local workers: wall time (goal: 1000 runs <= 3 s);
+2. paper-1 in continuous mode, compiled: plant steps per second (goal >= 1e6);
+3. the README's first command in a fresh environment (an empty numba cache, compile
+   included) against a later process that loads the cache (goal <= 10 s);
+4. a 1e6-row run log written as run.csv and as run.npz, and the peak memory of the run and
+   the write against the size of the log (goals: <= 3 s, <= 1.2x);
+5. one paper-3 run compiled against NUMBA_DISABLE_JIT=1 on the same first 60 s.
 """
 
 import argparse
@@ -22,12 +26,12 @@ CHILD = r"""
 import json, sys, time, dataclasses
 from usbl_homing.scenario import load_scenario
 from usbl_homing.runner import simulate
-sc = load_scenario("paper-3")
-if sys.argv[1] != "full":
-    sc = dataclasses.replace(sc, t_max=float(sys.argv[1]))
+sc = load_scenario(sys.argv[1])
+if sys.argv[2] != "full":
+    sc = dataclasses.replace(sc, t_max=float(sys.argv[2]))
 simulate(dataclasses.replace(sc, t_max=1.0), seed=0)  # compile or load the cache
 best = None
-for _ in range(int(sys.argv[2])):
+for _ in range(int(sys.argv[3])):
     t = time.perf_counter()
     traj = simulate(sc, seed=0)
     wall = time.perf_counter() - t
@@ -36,45 +40,61 @@ print(json.dumps({"steps": traj.steps, "wall": best}))
 """
 
 FIRST = r"""
-import time
+import subprocess, sys, tempfile, time
 t = time.perf_counter()
-from usbl_homing.scenario import load_scenario
-from usbl_homing.runner import simulate
-traj = simulate(load_scenario("paper-3"), seed=0)
+with tempfile.TemporaryDirectory() as out:
+    subprocess.run([sys.executable, "-m", "usbl_homing.cli", "-q", "run", "paper-1", "--out",
+                    out + "/p1"], check=True)
 print(time.perf_counter() - t)
 """
 
+LOG = r"""
+import json, resource, sys, time, dataclasses, tempfile
+from pathlib import Path
+from usbl_homing.scenario import load_scenario
+from usbl_homing.runner import simulate
+from usbl_homing.output import write_csv, write_npz
+sc = load_scenario("paper-3")
+sc = dataclasses.replace(sc, log_every=1, t_max=10000.0,
+                         target_ned=sc.target_ned * 20)  # 1e6 plant steps, no arrival
+simulate(dataclasses.replace(sc, t_max=1.0))
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+traj = simulate(sc)
+log_bytes = traj.data.nbytes
+out = {"rows": traj.data.shape[0], "log_mb": log_bytes / 1e6}
+with tempfile.TemporaryDirectory() as d:
+    t = time.perf_counter(); write_npz(Path(d) / "run.npz", traj); out["npz_s"] = time.perf_counter() - t
+    if sys.argv[1] == "csv":
+        t = time.perf_counter(); write_csv(Path(d) / "run.csv", traj); out["csv_s"] = time.perf_counter() - t
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+out["peak_over_log"] = (peak - base) / log_bytes
+print(json.dumps(out))
+"""
 
-def child(env, t_max, repeat=1):
-    out = subprocess.run([sys.executable, "-c", CHILD, str(t_max), str(repeat)], env=env,
-                         capture_output=True, text=True, check=True)
+
+def child(env, scenario, t_max, repeat=1):
+    out = subprocess.run([sys.executable, "-c", CHILD, scenario, str(t_max), str(repeat)],
+                         env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def verdict(ok):
+    return "met" if ok else "NOT met"
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=os.cpu_count())
-    ap.add_argument("--quick", action="store_true", help="100 runs, 20 s of uncompiled run")
+    ap.add_argument("--quick", action="store_true", help="100 runs, no CSV of 1e6 rows")
     args = ap.parse_args()
     runs = 100 if args.quick else args.runs
-    t_prefix = 20.0 if args.quick else 60.0
+    load = os.getloadavg()
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, Python "
-          f"{platform.python_version()}, {platform.platform()}")
-
+          f"{platform.python_version()}, {platform.platform()}; load average before the "
+          f"benchmark {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
+          f"({'busy' if load[0] > 0.5 else 'quiet'})")
     env = dict(os.environ)
-    compiled = child(env, "full", repeat=5)
-    prefix = child(env, t_prefix, repeat=5)
-    env_nojit = dict(env, NUMBA_DISABLE_JIT="1")
-    plain = child(env_nojit, t_prefix)
-    rate_c = compiled["steps"] / compiled["wall"]
-    rate_cp = prefix["steps"] / prefix["wall"]
-    rate_p = plain["steps"] / plain["wall"]
-    print(f"[1] one paper-3 run (law at 10 Hz, plant at 100 Hz): compiled {rate_c:,.0f} plant "
-          f"steps/s over the whole run ({compiled['steps']} steps in {compiled['wall']:.3f} s), "
-          f"{rate_cp:,.0f} over its first {t_prefix:g} s; uncompiled (NUMBA_DISABLE_JIT=1) "
-          f"{rate_p:,.0f} over the first {t_prefix:g} s; ratio {rate_c / rate_p:,.0f}x "
-          f"(same prefix: {rate_cp / rate_p:,.0f}x; goal >= 200x)")
 
     from usbl_homing.campaign import run_campaign
 
@@ -83,12 +103,15 @@ def main():
     res = run_campaign("paper-3", runs, seed=1, workers=args.workers, progress=False, sample=0)
     wall = time.perf_counter() - t
     steps = sum(r["steps"] for r in res.rows)
-    kernel = sum(r["wall_time_s"] for r in res.rows)
-    print(f"[2] {runs} paper-3 runs on {args.workers} workers: {wall:.1f} s wall "
-          f"({wall / runs * 1000:.0f} ms per run; {steps / wall:,.0f} vehicle-steps/s; "
-          f"{kernel / runs * 1000:.0f} ms of kernel time per run); "
-          f"{'scaled to 1000 runs: ' + format(wall * 1000 / runs, '.1f') + ' s; ' if runs != 1000 else ''}"
-          f"goal <= 30 s for 1000; reached {res.aggregates['reached']}/{runs}")
+    per_1000 = wall * 1000 / runs
+    print(f"[1] {runs} paper-3 runs on {args.workers} workers: {wall:.1f} s wall "
+          f"({steps / wall:,.0f} vehicle-steps/s); per 1000 runs {per_1000:.1f} s against the "
+          f"goal 3 s: {per_1000 / 3:.1f}x too slow, {verdict(per_1000 <= 3)}")
+
+    cont = child(env, "paper-1", "full", repeat=3)
+    rate = cont["steps"] / cont["wall"]
+    print(f"[2] paper-1, continuous mode: {rate:,.0f} plant steps/s ({cont['steps']} steps in "
+          f"{cont['wall']:.2f} s); goal 1e6: {rate / 1e6:.2f}x of it, {verdict(rate >= 1e6)}")
 
     with tempfile.TemporaryDirectory() as cache:
         env_fresh = dict(env, NUMBA_CACHE_DIR=cache)
@@ -96,9 +119,25 @@ def main():
                                      capture_output=True, text=True, check=True).stdout)
         second = float(subprocess.run([sys.executable, "-c", FIRST], env=env_fresh,
                                       capture_output=True, text=True, check=True).stdout)
-    print(f"[3] first paper-3 run in a fresh environment (compile included): {first:.1f} s "
-          f"(goal <= 20 s); a later process with the cache: {second:.2f} s; "
-          f"ratio {first / second:.0f}x")
+    print(f"[3] `usbl-homing run paper-1` (figures included) in a fresh environment: "
+          f"{first:.1f} s; with the cache: {second:.1f} s (ratio {first / second:.1f}x); goal "
+          f"<= 10 s: {verdict(first <= 10)}")
+
+    log = json.loads(subprocess.run([sys.executable, "-c", LOG, "npz" if args.quick else "csv"],
+                                    env=env, capture_output=True, text=True,
+                                    check=True).stdout.strip().splitlines()[-1])
+    csv_text = (f"run.csv {log['csv_s']:.1f} s ({verdict(log['csv_s'] <= 3)}), "
+                if "csv_s" in log else "")
+    print(f"[4] a {log['rows']:,}-row log ({log['log_mb']:.0f} MB): {csv_text}run.npz "
+          f"{log['npz_s']:.2f} s ({verdict(log['npz_s'] <= 3)}); peak memory of run and "
+          f"writes {log['peak_over_log']:.2f}x the log (goal <= 1.2x: "
+          f"{verdict(log['peak_over_log'] <= 1.2)})")
+
+    compiled = child(env, "paper-3", 60.0, repeat=5)
+    plain = child(dict(env, NUMBA_DISABLE_JIT="1"), "paper-3", 60.0)
+    rc, rp = compiled["steps"] / compiled["wall"], plain["steps"] / plain["wall"]
+    print(f"[5] paper-3, first 60 s: compiled {rc:,.0f} plant steps/s, uncompiled "
+          f"(NUMBA_DISABLE_JIT=1) {rp:,.0f}: {rc / rp:,.0f}x")
 
 
 if __name__ == "__main__":
