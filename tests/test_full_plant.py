@@ -183,10 +183,11 @@ def test_remus_steady_speed_under_prestero_thrust():
 
 def test_nps_turning_rate_under_rudder_matches_the_source_equations():
     """Steady turn at 1500 rpm: the plant's yaw rate equals the solution of the source's
-    sway and yaw equations, A [v, r] + (cross-flow integral) = -[r2 Y_δr, r3 N_δr] u² δ at the
-    plant's settled u (fsolve, scipy quad for the integral). Tolerance 1 % (0.5 % seen): the plant also
-    has roll, heave and pitch coupling and the midpoint strips, which the 2-DOF source
-    equations omit; the linear equations alone would be 1.1 % (1 deg) and 6 % (5 deg) off."""
+    sway and yaw equations, A [v, r] + (cross-flow integral) = -[r2 Y_δr, r3 N_δr] u² δ at
+    the plant's settled u (fsolve, scipy quad for the integral). Tolerance 1 % (0.5 % seen):
+    the plant also has roll, heave and pitch coupling and the midpoint strips, which the
+    2-DOF source equations omit; the linear equations alone would be 1.1 % (1 deg) and 6 %
+    (5 deg) off."""
     fm = preset_full_model("npsauv2")
     thrust = fm.max_thrust_N
     c = 0.5 * RHO * NPS["Cdy"] * NPS["H"]
