@@ -6,8 +6,8 @@ The law keeps its reduced model (2)/(17); this module is the plant a real vehicl
 
 with ν_r = [v_r, ω] (water-relative, body, at the body origin), ``M = M_RB + M_A`` (6x6, with
 the off-diagonal rigid-body terms m S(r_G) and the added-mass couplings such as Y_ṙ, Z_q̇),
-C(ν)ν in Kirchhoff's form for a symmetric 6x6 matrix (Fossen 2021, Thm. 3.2; for a diagonal M it
-is the -S(ω)Mv_r, -S(v_r)Mv_r - S(ω)Jω of (2)), τ_hyd the source's derivative table (linear,
+C(ν)ν in Kirchhoff's form for a symmetric 6x6 matrix (Fossen 2021, Ch. 3; for a diagonal M
+it is the -S(ω)Mv_r, -S(v_r)Mv_r - S(ω)Jω of (2)), τ_hyd the source's derivative table (linear,
 bilinear ν_j ν_k and ν_j|ν_j| terms), τ_cf a strip-theory cross-flow integral, g the weight at
 r_G and the buoyancy at r_B. With a constant current, M_RB ν̇ + C_RB(ν)ν = M_RB ν̇_r +
 C_RB(ν_r)ν_r, so the rigid-body terms may be written in ν_r as (17) does. The plant state is
@@ -104,7 +104,7 @@ ActuatorArrays = namedtuple("ActuatorArrays", [
 # ---------------------------------------------------------------- reading the tables
 
 def _scales(units, rho, L):
-    """Dimensional factor of a coefficient, from the prime system (Fossen 2021, App. D):
+    """Dimensional factor of a coefficient, from the prime system (Fossen 2021, App. D.2):
     ½ρL^n with n = 2 (force) or 3 (moment), +1 for each angular rate in the term; added mass
     ½ρL³ (+1 for each rotational index). ``units = "SI"``: 1."""
     if units == "SI":
@@ -550,7 +550,7 @@ def applied_for_log(x, tau6, fins, eps_on, fa, out):
 @njit_inline
 def _coriolis_sub(Mx, nu, f):
     """f -= C(ν)ν for a symmetric 6x6 Mx in Kirchhoff's form: h = Mx ν,
-    C(ν)ν = [ω × h1; v × h1 + ω × h2] (Fossen 2021, Thm. 3.2)."""
+    C(ν)ν = [ω × h1; v × h1 + ω × h2] (Kirchhoff; Fossen 2021, Ch. 3)."""
     h0 = h1 = h2 = h3 = h4 = h5 = 0.0
     for j in range(6):
         h0 += Mx[0, j] * nu[j]
