@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .baselines import LAWS, default_baseline_gains
 from .homing import GainArrays, guard_current, initial_free_direction, reference_velocity
 from .rotations import matTvec, quat_normalize, rotmat_from_euler_zyx, rotmat_to_quat
 from .simulation import (COLUMNS, CURRENT_MODES, MODES, N_STATE, REACHED,
@@ -86,6 +87,7 @@ def loop_config(sc, rng=None, current_table=None, vehicle=None):
         usbl_true=true_array(sc).arrays(), sensors=sensor_config(sc), mode=MODES[sc.mode],
         dt=float(sc.dt), control_steps=int(sc.control_steps), n_steps=n_steps,
         stop_radius=float(sc.stop_radius), log_every=int(sc.log_every),
+        law=LAWS[sc.law], baseline=sc.baseline or default_baseline_gains(),
     )
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .baselines import LAWS, read_baseline
 from .usbl import ARRAY_PRESETS, MEASUREMENT_MODELS, ReceiverArray
 from .vehicle import ParameterError, Vehicle
 
@@ -469,6 +470,8 @@ class Scenario:
     realism: Realism
     random: dict  # name -> Distribution, what each run of a campaign draws
     source: dict  # the parsed TOML, as the user wrote it
+    law: str = "batista2009"  # controller.law: baselines.LAWS
+    baseline: object = None  # baselines.BaselineGains (used by the baseline laws)
 
     @property
     def control_steps(self):
@@ -575,7 +578,7 @@ def load_scenario(source, name=None):
 
 _TOP_KEYS = ("name", "description", "vehicle", "array", "target", "initial", "current",
              "controller", "observer", "simulation", "sensors", "usbl", "actuators",
-             "uncertainty", "random")
+             "uncertainty", "random", "baseline")
 
 
 def _build(data, default_name):
@@ -627,6 +630,7 @@ def _build(data, default_name):
     K3 = _positive_definite("controller.K3", ctl.matrix3("K3"), symmetric=False)
     current_mode = ctl.choice("current", ("none", "known", "observer"), default="none")
     current_limit = ctl.number("current_limit", default=0.9, low=0.0, low_open=True, high=0.999)
+    law = ctl.choice("law", tuple(LAWS), default="batista2009")
     ctl.finish()
     gains = Gains(k1=k1, K2=K2, K3=K3, desired_speed=Vd, current_limit=current_limit)
 
@@ -668,6 +672,7 @@ def _build(data, default_name):
                             f"got {stop_raw!r}")
     allow_inside = sim.boolean("allow_inside_r_min", default=False)
     sim.finish()
+    baseline = read_baseline(top, law, mode, vehicle, Vd, control_period, ScenarioError)
     realism = _read_realism(top, control_period)
     if mode == "continuous" and realism.needs_sampled:
         raise ScenarioError(f"{realism.needs_sampled[0]}: sensor noise and the acoustic link "
@@ -695,5 +700,6 @@ def _build(data, default_name):
         current_mode=current_mode,
         k_obs=k_obs, current_estimate0_body=vc_hat0, mode=mode, dt=dt,
         control_period=control_period, t_max=t_max, stop_radius=stop_radius, r_min=r_min,
-        log_every=log_every, realism=realism, random=random_spec, source=data,
+        log_every=log_every, realism=realism, random=random_spec, source=data, law=law,
+        baseline=baseline,
     )

@@ -18,6 +18,7 @@ import numpy as np
 
 from ._jit import njit
 from . import vec3 as V
+from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
 from .homing import homing_law, law_arrays, law_core
 from .observer import observer_derivative, observer_step
 from .rotations import (cross, euler_zyx_from_rotmat, matTvec, norm3, quat_normalize,
@@ -64,7 +65,7 @@ COL = {name: k for k, name in enumerate(COLUMNS)}
 LoopConfig = namedtuple("LoopConfig", [
     "target", "current_table", "current_mode", "k_obs", "gains", "veh_plant", "veh_law", "usbl",
     "usbl_true", "sensors", "mode", "dt", "control_steps", "n_steps", "stop_radius",
-    "log_every",
+    "log_every", "law", "baseline",  # law: baselines.LAWS; baseline: BaselineGains
 ])
 
 
@@ -231,11 +232,12 @@ def all_finite(X):
 
 
 @njit
-def control_instant(t, X, q_ref, tau_prev, link, metrics, cfg, rng):
+def control_instant(t, X, q_ref, tau_prev, link, metrics, cfg, rng, law_state):
     """Sampled mode, one control instant: sensors, the USBL fix (or the prediction between
-    fixes), the current the law uses, the law, saturation; then d2 and the observer (or the
-    dead-reckoning predictor) are advanced over the control period. Mutates X, link, metrics.
-    Returns (tau, q, z, V2, rho)."""
+    fixes), the current the law uses, the law (the paper's, or a baseline of baselines.py on
+    the same e_use, with its state ``law_state``), saturation; then d2 and the observer (or
+    the dead-reckoning predictor) are advanced over the control period. Mutates X, link,
+    metrics, law_state. Returns (tau, q, z, V2, rho)."""
     s = cfg.sensors
     T = cfg.control_steps * cfg.dt
     v_r, omega, R_m, accel = onboard_measurements(X, tau_prev, s, cfg.veh_plant, rng)
@@ -280,14 +282,20 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, cfg, rng):
     if cfg.current_mode == CURRENT_OBSERVER:
         vc_dot = -cross(omega, v_c)  # certainty equivalence, as in law_current
 
-    tau_t, omega_g, q_t, z_t, V2, _, _, _ = law_core(
-        d, rho, V.tup(v_r), V.tup(v_c), V.tup(vc_dot), V.tup(omega), R_m,
-        (X[13], X[14], X[15]), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), cfg.gains,
-        cfg.veh_law, V.tup(accel), s.use_accel)
+    if cfg.law == LAW_BATISTA:
+        tau_t, omega_g, q_t, z_t, V2, _, _, _ = law_core(
+            d, rho, V.tup(v_r), V.tup(v_c), V.tup(vc_dot), V.tup(omega), R_m,
+            (X[13], X[14], X[15]), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), cfg.gains,
+            cfg.veh_law, V.tup(accel), s.use_accel)
+        d2 = rotate_tuple(V.scale(T, omega_g), (X[13], X[14], X[15]))  # exp(S(ω_g) T) d2
+        X[13], X[14], X[15] = d2[0], d2[1], d2[2]
+    else:  # a baseline on the same e_use; z carries its own errors, q_ref is left as is
+        tau_t, z_t = baseline_step(cfg.law, V.tup(e_use), V.tup(v_r), V.tup(omega), R_m, T,
+                                   cfg.baseline, law_state, s)
+        q_t = (q_ref[0], q_ref[1], q_ref[2], q_ref[3])
+        V2 = 0.0
     tau, q, z = law_arrays(tau_t, q_t, z_t)
     flags = saturate_inplace(tau, s)
-    d2 = rotate_tuple(V.scale(T, omega_g), (X[13], X[14], X[15]))  # d2 <- exp(S(ω_g) T) d2
-    X[13], X[14], X[15] = d2[0], d2[1], d2[2]
     if fresh and cfg.current_mode == CURRENT_OBSERVER:
         X[16:22] = observer_step(X[16:22], e_use, v_r, omega, cfg.k_obs, T)
     elif fresh:
@@ -418,6 +426,7 @@ def run_sampled(X0, q_ref0, cfg, log, rng):
     row = 0
     step = 0
     link = np.zeros(N_LINK)
+    law_state = np.zeros(N_BASELINE_STATE)
     work = np.empty((5, N_PLANT))
     vc = np.empty(3)
     x = X[0:13]  # a view: the plant part of X, stepped in place
@@ -442,7 +451,8 @@ def run_sampled(X0, q_ref0, cfg, log, rng):
         if step % ping_steps == 0:
             ping(t, X, link, metrics, target, sensors, usbl, usbl_true, rng)
         if step % control_steps == 0:
-            tau, q, z, V2, rho = control_instant(t, X, q_ref, tau, link, metrics, cfg, rng)
+            tau, q, z, V2, rho = control_instant(t, X, q_ref, tau, link, metrics, cfg, rng,
+                                                 law_state)
             q_ref = q
             # the state only matters to the law at its instants: check it there
             done, status = termination(step, t, X, rho, V2, stop_radius, n_steps, metrics)

@@ -1,0 +1,237 @@
+"""Baseline homing laws: what AUVs fly today, guidance plus autopilots (Fossen, Handbook of
+Marine Craft Hydrodynamics and Motion Control, 2nd ed., Wiley 2021, guidance and autopilot
+chapters), on the same USBL fix of eq. (24), the same prediction between fixes and the same
+saturation as the paper's law, in sampled mode only.
+
+Guidance (the desired heading ψ_d and pitch θ_d):
+- ``pure-pursuit``: ψ_d and θ_d point at the latest fix (or its prediction), r = R e;
+- ``ilos``: integral line of sight along the start-to-transponder line, horizontal and
+  vertical (Børhaug, Pavlov and Pettersen, CDC 2008; Caharija et al., IEEE TCST 2016; in
+  Fossen's form ψ_d = π_h - atan((y_e + κ y_int)/Δ), ẏ_int = Δ y_e / (Δ² + (y_e + κ y_int)²));
+- ``alos``: adaptive line of sight, ψ_d = π_h - β̂ - atan(y_e/Δ), θ_d = π_v + α̂ + atan(z_e/Δ),
+  with the crab-angle estimates β̂, α̂ adapted by γ Δ/√(Δ² + e²) e and projected on
+  |·| <= max_crab (Fossen and Aguiar, Automatica 163:111556, 2024; 3-D as in MSS's ALOS3D).
+
+The line is fixed at the first control instant: through the transponder, along the first
+fix rotated to NED by the AHRS (R_m e). Its azimuth π_h and elevation π_v (positive climbing)
+define the path frame; the cross-track errors are [x_e, y_e, z_e] = R_y(π_v)ᵀ R_z(π_h)ᵀ (p - p_t)
+with p - p_t = -R_m e, so no absolute position is needed: only the fix and the attitude.
+
+Autopilots (the same for all three): surge PI with drag feed-forward through τ_u, heading and
+pitch PID through τ_r, τ_q (derivative on the measured rates r, q), roll PD through τ_p;
+integrators frozen while their channel saturates (conditional integration).
+
+Gain rule (``design_gains``): pole placement on each channel of the law's (nominal) reduced
+model, m ẍ + d ẋ + k x = τ, linearised at V_d (Fossen 2021, "PID pole placement"):
+critically damped (ζ = 1) at the natural frequency of the channel's own open-loop time
+constant, ω_n = 1/T = d/m, capped at π/(10 T_c) (a twentieth of the control rate 2π/T_c);
+K_p = m ω_n² - k, K_d = 2 ζ ω_n m - d, K_i = ω_n K_p / 10 (each at least 0); the surge PI
+places m s² + (d + K_p) s + K_i at a double pole -ω_n. Guidance: Δ = 10 V_d / ω_ψ (the
+guidance ten times slower than the heading loop); ILOS κ = V_d / 4 and ALOS γ = V_d / (4 Δ²),
+both making the linearised cross-track loop (ẏ_e = -V_d y_e/Δ + V_d x, ẋ = -(κ/Δ²) y_e or
+-γ y_e) critically damped.
+"""
+
+from collections import namedtuple
+
+import numpy as np
+
+from ._jit import njit
+
+LAW_BATISTA = 0
+LAW_PURE_PURSUIT = 1
+LAW_ILOS = 2
+LAW_ALOS = 3
+LAWS = {"batista2009": LAW_BATISTA, "pure-pursuit": LAW_PURE_PURSUIT, "ilos": LAW_ILOS,
+        "alos": LAW_ALOS}
+
+# The kernel's gains (SI, radians).
+BaselineGains = namedtuple("BaselineGains", [
+    "Vd", "surge_ff_lin", "surge_ff_quad", "surge_kp", "surge_ki",
+    "heading_kp", "heading_ki", "heading_kd", "pitch_kp", "pitch_ki", "pitch_kd",
+    "roll_kp", "roll_kd", "lookahead", "kappa", "gamma", "max_pitch", "max_crab",
+])
+
+# The controller state carried by the kernel, one small array per run:
+# [line set, line direction t (NED, 3), ∫ũ, ∫ψ̃, ∫θ̃, horizontal, vertical guidance state]
+# (ILOS: y_int, z_int in s; ALOS: β̂, α̂ in rad).
+S_SET, S_LINE, S_IU, S_IPSI, S_ITHETA, S_H, S_V = 0, 1, 4, 5, 6, 7, 8
+N_BASELINE_STATE = 9
+
+# [baseline] keys: scenario key -> (BaselineGains field, unit text, may be zero).
+GAIN_KEYS = {
+    "surge_kp": ("surge_kp", "N s/m", True), "surge_ki": ("surge_ki", "N/m", True),
+    "heading_kp": ("heading_kp", "N m/rad", False), "heading_ki": ("heading_ki", "N m/(rad s)", True),
+    "heading_kd": ("heading_kd", "N m s/rad", True),
+    "pitch_kp": ("pitch_kp", "N m/rad", False), "pitch_ki": ("pitch_ki", "N m/(rad s)", True),
+    "pitch_kd": ("pitch_kd", "N m s/rad", True),
+    "roll_kp": ("roll_kp", "N m/rad", True), "roll_kd": ("roll_kd", "N m s/rad", True),
+    "lookahead_m": ("lookahead", "m", False), "ilos_kappa_mps": ("kappa", "m/s", True),
+    "alos_gamma": ("gamma", "1/(m s)", True),
+}
+DEFAULT_MAX_PITCH_DEG = 45.0
+DEFAULT_MAX_CRAB_DEG = 80.0
+
+
+def _pid(m, d, k, omega, zeta=1.0):
+    """Fossen's PID pole placement for m ẍ + d ẋ + k x = τ: (K_p, K_i, K_d), each >= 0."""
+    kp = max(m * omega * omega - k, 0.0)
+    kd = max(2.0 * zeta * omega * m - d, 0.0)
+    return kp, omega * kp / 10.0, kd
+
+
+def _omega(m, d, control_period):
+    return min(d / m, np.pi / (10.0 * control_period))
+
+
+def design_gains(vehicle, Vd, control_period):
+    """The gain rule of the module docstring, on ``vehicle`` (the law's nominal model):
+    a dict of the [baseline] keys with their values (SI, radians)."""
+    M, J = vehicle.M, vehicle.J
+    lin, quad = vehicle.linear_damping, vehicle.quadratic_damping
+    k_rest = -vehicle.buoyancy_N * vehicle.r_B[2]  # B z_BG: roll and pitch righting, N m/rad
+    m_u, d_u = M[0, 0], lin[0] + 2.0 * quad[0] * Vd  # surge drag linearised at V_d
+    w_u = _omega(m_u, d_u, control_period)
+    out = {"surge_kp": max(2.0 * w_u * m_u - d_u, 0.0), "surge_ki": m_u * w_u * w_u}
+    w_psi = _omega(J[2, 2], lin[5], control_period)
+    out["heading_kp"], out["heading_ki"], out["heading_kd"] = _pid(J[2, 2], lin[5], 0.0, w_psi)
+    w_theta = _omega(J[1, 1], lin[4], control_period)
+    out["pitch_kp"], out["pitch_ki"], out["pitch_kd"] = _pid(J[1, 1], lin[4], k_rest, w_theta)
+    w_phi = _omega(J[0, 0], lin[3], control_period)
+    kp, _, kd = _pid(J[0, 0], lin[3], k_rest, w_phi)
+    out["roll_kp"], out["roll_kd"] = kp, kd
+    delta = 10.0 * Vd / w_psi
+    out["lookahead_m"] = delta
+    out["ilos_kappa_mps"] = Vd / 4.0
+    out["alos_gamma"] = Vd / (4.0 * delta * delta)
+    return out
+
+
+def read_baseline(top, law, mode, vehicle, Vd, control_period, error):
+    """Read and validate the [baseline] table of a scenario (``top``: scenario.py's reader of
+    the top level; ``error``: its ScenarioError). Returns the kernel's BaselineGains: the gain
+    rule's values on ``vehicle`` with the user's overrides. Baselines run in sampled mode
+    only."""
+    if law != "batista2009" and mode != "sampled":
+        raise error(f"controller.law: {law!r} runs in sampled mode only (it sees the USBL "
+                    "fix as a vehicle does); set simulation.mode = \"sampled\", or use "
+                    "law = \"batista2009\"")
+    sec = top.sub("baseline")
+    gains = design_gains(vehicle, Vd, control_period)
+    for key, (_, _, zero_ok) in GAIN_KEYS.items():
+        if sec.has(key):
+            gains[key] = sec.number(key, low=0.0, low_open=not zero_ok)
+    max_pitch = sec.number("max_pitch_deg", default=DEFAULT_MAX_PITCH_DEG, low=0.0,
+                           low_open=True, high=89.0)
+    max_crab = sec.number("max_crab_deg", default=DEFAULT_MAX_CRAB_DEG, low=0.0, low_open=True,
+                          high=89.0)
+    sec.finish()
+    return BaselineGains(
+        Vd=float(Vd), surge_ff_lin=float(vehicle.linear_damping[0]),
+        surge_ff_quad=float(vehicle.quadratic_damping[0]),
+        **{field: float(gains[key]) for key, (field, _, _) in GAIN_KEYS.items()},
+        max_pitch=float(np.deg2rad(max_pitch)), max_crab=float(np.deg2rad(max_crab)))
+
+
+def default_baseline_gains():
+    """Placeholder gains for LoopConfigs built without a scenario (the paper's law)."""
+    return BaselineGains(*([0.0] * len(BaselineGains._fields)))
+
+
+# ---------------------------------------------------------------- the kernel
+
+
+@njit
+def wrap_angle(a):
+    """a in [-π, π)."""
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@njit
+def _clip(x, lim):
+    return lim if x > lim else (-lim if x < -lim else x)
+
+
+@njit
+def _saturated(tau, i, s):
+    return s.saturate and (tau > s.max_tau[i] or tau < -s.max_tau[i])
+
+
+@njit
+def path_errors(r, t):
+    """Along-, cross- and vertical-track errors (x_e, y_e, z_e) of the vehicle from the line
+    through the target with unit direction ``t`` (NED); ``r``: vehicle-to-target, NED.
+    Also returns the line's azimuth π_h and elevation π_v (positive climbing)."""
+    pi_h = np.arctan2(t[1], t[0])
+    pi_v = np.arctan2(-t[2], np.sqrt(t[0] * t[0] + t[1] * t[1]))
+    ch, sh, cv, sv = np.cos(pi_h), np.sin(pi_h), np.cos(pi_v), np.sin(pi_v)
+    a = -(ch * r[0] + sh * r[1])  # R_z(π_h)ᵀ (p - p_t), p - p_t = -r
+    b = sh * r[0] - ch * r[1]
+    c = -r[2]
+    return cv * a - sv * c, b, sv * a + cv * c, pi_h, pi_v
+
+
+@njit
+def baseline_step(law, e, v_r, omega, R, T, g, state, s):
+    """One control instant of a baseline: the fix or prediction ``e`` (body, m), DVL ``v_r``,
+    gyro ``omega`` (tuples), AHRS ``R`` (body to NED), control period ``T``, gains ``g``
+    (BaselineGains), the controller ``state`` (N_BASELINE_STATE, advanced over T in place),
+    ``s`` the SensorConfig (saturation limits, for anti-windup).
+    Returns (tau, z): tau = (τ_u, τ_p, τ_q, τ_r); z = (ũ, ψ̃, θ̃, y_e, z_e, horizontal state,
+    vertical state, x_e), what the log's z columns carry for a baseline."""
+    # Target direction in NED, r = R e.
+    r = (R[0, 0] * e[0] + R[0, 1] * e[1] + R[0, 2] * e[2],
+         R[1, 0] * e[0] + R[1, 1] * e[1] + R[1, 2] * e[2],
+         R[2, 0] * e[0] + R[2, 1] * e[1] + R[2, 2] * e[2])
+    if state[S_SET] < 0.5:  # the start-to-target line, fixed at the first instant
+        n = np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+        for i in range(3):
+            state[S_LINE + i] = r[i] / n
+        state[S_SET] = 1.0
+    line = (state[S_LINE], state[S_LINE + 1], state[S_LINE + 2])
+    x_e, y_e, z_e, pi_h, pi_v = path_errors(r, line)
+    delta = g.lookahead
+    gh, gv = state[S_H], state[S_V]
+
+    if law == LAW_PURE_PURSUIT:
+        psi_d = np.arctan2(r[1], r[0])
+        theta_d = np.arctan2(-r[2], np.sqrt(r[0] * r[0] + r[1] * r[1]))
+    elif law == LAW_ILOS:
+        psi_d = pi_h - np.arctan((y_e + g.kappa * gh) / delta)
+        theta_d = pi_v + np.arctan((z_e + g.kappa * gv) / delta)
+        hy = y_e + g.kappa * gh
+        hz = z_e + g.kappa * gv
+        state[S_H] = gh + T * delta * y_e / (delta * delta + hy * hy)
+        state[S_V] = gv + T * delta * z_e / (delta * delta + hz * hz)
+    else:  # LAW_ALOS
+        psi_d = pi_h - gh - np.arctan(y_e / delta)
+        theta_d = pi_v + gv + np.arctan(z_e / delta)
+        state[S_H] = _clip(gh + T * g.gamma * delta / np.sqrt(delta * delta + y_e * y_e) * y_e,
+                           g.max_crab)
+        state[S_V] = _clip(gv + T * g.gamma * delta / np.sqrt(delta * delta + z_e * z_e) * z_e,
+                           g.max_crab)
+    theta_d = _clip(theta_d, g.max_pitch)
+
+    # Attitude from the AHRS (ZYX Euler angles of R).
+    phi = np.arctan2(R[2, 1], R[2, 2])
+    theta = -np.arcsin(max(-1.0, min(1.0, R[2, 0])))
+    psi = np.arctan2(R[1, 0], R[0, 0])
+    psi_err = wrap_angle(psi - psi_d)
+    theta_err = theta - theta_d
+    u_err = v_r[0] - g.Vd
+
+    # Autopilots: surge PI + drag feed-forward, roll PD, pitch and heading PID.
+    tau_u = (g.surge_ff_lin + g.surge_ff_quad * abs(g.Vd)) * g.Vd \
+        - g.surge_kp * u_err - g.surge_ki * state[S_IU]
+    tau_p = -g.roll_kp * phi - g.roll_kd * omega[0]
+    tau_q = -g.pitch_kp * theta_err - g.pitch_kd * omega[1] - g.pitch_ki * state[S_ITHETA]
+    tau_r = -g.heading_kp * psi_err - g.heading_kd * omega[2] - g.heading_ki * state[S_IPSI]
+    # Conditional integration: an integrator holds while its channel is at its limit.
+    if not _saturated(tau_u, 0, s):
+        state[S_IU] += T * u_err
+    if not _saturated(tau_q, 2, s):
+        state[S_ITHETA] += T * theta_err
+    if not _saturated(tau_r, 3, s):
+        state[S_IPSI] += T * psi_err
+    z = (u_err, psi_err, theta_err, y_e, z_e, gh, gv, x_e)
+    return (tau_u, tau_p, tau_q, tau_r), z
