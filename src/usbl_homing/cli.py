@@ -43,6 +43,22 @@ def _parser():
                       help="runs per Dask task (default: automatic)")
     camp.add_argument("--no-plots", action="store_true")
     camp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    comp = sub.add_parser("compare", help="the paper's law against baselines, on paired seeds")
+    comp.add_argument("scenario", help="a preset name or a path to a .toml file (sampled mode)")
+    comp.add_argument("--laws", default="batista2009,pure-pursuit,ilos,alos",
+                      help="comma-separated laws (default: all four)")
+    comp.add_argument("--runs", type=_positive, required=True, help="runs per law")
+    comp.add_argument("--seed", type=_seed, default=0, help="campaign seed (default 0)")
+    comp.add_argument("--workers", type=_positive, default=None,
+                      help="local parallel runs (default: the number of CPUs)")
+    comp.add_argument("--scheduler", default=None, help="tcp://HOST:PORT of a Dask scheduler")
+    comp.add_argument("--out", required=True, help="output directory")
+    comp.add_argument("--sample", type=_nonnegative, default=10,
+                      help="runs per law whose trajectories are overlaid (10)")
+    comp.add_argument("--resume", action="store_true",
+                      help="continue the comparison in --out, running only its missing runs")
+    comp.add_argument("--no-plots", action="store_true")
+    comp.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
@@ -133,6 +149,22 @@ def _cmd_campaign(args):
     return 130 if res.interrupted else 0
 
 
+def _cmd_compare(args):
+    from .compare import run_compare, table_text, write_compare
+
+    res = run_compare(args.scenario, args.laws, args.runs, seed=args.seed,
+                      workers=args.workers, scheduler=args.scheduler, sample=args.sample,
+                      out_dir=args.out, resume=args.resume, progress=not args.no_progress)
+    summary = write_compare(args.out, res, plots=not args.no_plots)
+    print(table_text(summary))
+    if res.interrupted:
+        print(f"interrupted: the finished runs are kept; add --resume to continue -> "
+              f"{args.out}")
+        return 130
+    print(f"-> {args.out}")
+    return 0
+
+
 def main(argv=None):
     args = _parser().parse_args(argv)
     try:
@@ -146,6 +178,8 @@ def main(argv=None):
             return _cmd_run(args)
         if args.command == "campaign":
             return _cmd_campaign(args)
+        if args.command == "compare":
+            return _cmd_compare(args)
     except ScenarioError as exc:
         print(f"usbl-homing: error: {exc}", file=sys.stderr)
         return 2
