@@ -145,8 +145,8 @@ def test_alos_crab_angle_estimate_converges_to_the_true_one():
 
 
 def test_baselines_refuse_the_continuous_mode():
-    d = paper1_sampled("ilos")
-    d["simulation"]["mode"] = "continuous"
+    d = tomllib.loads(preset_text("paper-1"))  # continuous
+    d["controller"]["law"] = "ilos"
     with pytest.raises(ScenarioError, match=r"^controller\.law: 'ilos' runs in sampled mode"):
         load_scenario(d)
 
@@ -156,7 +156,7 @@ def test_baselines_refuse_the_continuous_mode():
     ("baseline", "heading_kp", 0.0, r"^baseline\.heading_kp: must be > 0"),
     ("baseline", "surge_ki", -1.0, r"^baseline\.surge_ki: must be >= 0"),
     ("baseline", "lookahead_m", "far", r"^baseline\.lookahead_m: must be a number"),
-    ("baseline", "max_pitch_deg", 95.0, r"^baseline\.max_pitch_deg: must be <= 89"),
+    ("baseline", "max_pitch_deg", 95.0, r"^baseline\.max_pitch_deg: must be > 0 and <= 89"),
     ("baseline", "delta", 3.0, r"^baseline\.delta: unknown key"),
 ])
 def test_bad_baseline_input_is_refused_naming_the_field(section, key, value, match):

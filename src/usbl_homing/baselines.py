@@ -58,19 +58,30 @@ BaselineGains = namedtuple("BaselineGains", [
 S_SET, S_LINE, S_IU, S_IPSI, S_ITHETA, S_H, S_V = 0, 1, 4, 5, 6, 7, 8
 N_BASELINE_STATE = 9
 
-# [baseline] keys: scenario key -> (BaselineGains field, unit text, may be zero).
-GAIN_KEYS = {
-    "surge_kp": ("surge_kp", "N s/m", True), "surge_ki": ("surge_ki", "N/m", True),
-    "heading_kp": ("heading_kp", "N m/rad", False), "heading_ki": ("heading_ki", "N m/(rad s)", True),
-    "heading_kd": ("heading_kd", "N m s/rad", True),
-    "pitch_kp": ("pitch_kp", "N m/rad", False), "pitch_ki": ("pitch_ki", "N m/(rad s)", True),
-    "pitch_kd": ("pitch_kd", "N m s/rad", True),
-    "roll_kp": ("roll_kp", "N m/rad", True), "roll_kd": ("roll_kd", "N m s/rad", True),
-    "lookahead_m": ("lookahead", "m", False), "ilos_kappa_mps": ("kappa", "m/s", True),
-    "alos_gamma": ("gamma", "1/(m s)", True),
+# [baseline] keys -> (BaselineGains field, default, low, low open, high, unit, doc); a default
+# None is the gain rule's value. scenario.FIELDS declares them from this table.
+_RULE = "default: the gain rule (docs/comparison.md)"
+BASELINE_KEYS = {
+    "surge_kp": ("surge_kp", None, 0.0, False, 1e9, "N s/m", f"surge PI, K_p; {_RULE}"),
+    "surge_ki": ("surge_ki", None, 0.0, False, 1e9, "N/m", f"surge PI, K_i; {_RULE}"),
+    "heading_kp": ("heading_kp", None, 0.0, True, 1e9, "N m/rad", f"heading PID; {_RULE}"),
+    "heading_ki": ("heading_ki", None, 0.0, False, 1e9, "N m/(rad s)", f"heading PID; {_RULE}"),
+    "heading_kd": ("heading_kd", None, 0.0, False, 1e9, "N m s/rad", f"heading PID; {_RULE}"),
+    "pitch_kp": ("pitch_kp", None, 0.0, True, 1e9, "N m/rad", f"pitch PID; {_RULE}"),
+    "pitch_ki": ("pitch_ki", None, 0.0, False, 1e9, "N m/(rad s)", f"pitch PID; {_RULE}"),
+    "pitch_kd": ("pitch_kd", None, 0.0, False, 1e9, "N m s/rad", f"pitch PID; {_RULE}"),
+    "roll_kp": ("roll_kp", None, 0.0, False, 1e9, "N m/rad", f"roll PD; {_RULE}"),
+    "roll_kd": ("roll_kd", None, 0.0, False, 1e9, "N m s/rad", f"roll PD; {_RULE}"),
+    "lookahead_m": ("lookahead", None, 0.0, True, 1e7, "m",
+                    f"LOS look-ahead Δ (both planes); {_RULE}"),
+    "ilos_kappa_mps": ("kappa", None, 0.0, False, 1e3, "m/s",
+                       f"ILOS integral gain κ (0: plain LOS); {_RULE}"),
+    "alos_gamma": ("gamma", None, 0.0, False, 1e3, "1/(m s)",
+                   f"ALOS adaptation gain γ (both planes); {_RULE}"),
+    "max_pitch_deg": ("max_pitch", 45.0, 0.0, True, 89.0, "deg", "limit of the pitch command"),
+    "max_crab_deg": ("max_crab", 80.0, 0.0, True, 89.0, "deg",
+                     "ALOS projection bound on the crab-angle estimates"),
 }
-DEFAULT_MAX_PITCH_DEG = 45.0
-DEFAULT_MAX_CRAB_DEG = 80.0
 
 
 def _pid(m, d, k, omega, zeta=1.0):
@@ -104,33 +115,32 @@ def design_gains(vehicle, Vd, control_period):
     out["lookahead_m"] = delta
     out["ilos_kappa_mps"] = Vd / 4.0
     out["alos_gamma"] = Vd / (4.0 * delta * delta)
+    out["max_pitch_deg"] = BASELINE_KEYS["max_pitch_deg"][1]
+    out["max_crab_deg"] = BASELINE_KEYS["max_crab_deg"][1]
     return out
 
 
 def read_baseline(top, law, mode, vehicle, Vd, control_period, error):
-    """Read and validate the [baseline] table of a scenario (``top``: scenario.py's reader of
-    the top level; ``error``: its ScenarioError). Returns the kernel's BaselineGains: the gain
-    rule's values on ``vehicle`` with the user's overrides. Baselines run in sampled mode
-    only."""
+    """Read the [baseline] table of a scenario (``top``: scenario.py's reader of the top
+    level, which checks each key against its field; ``error``: its ScenarioError). Returns
+    the kernel's BaselineGains: the gain rule's values on ``vehicle`` with the user's
+    overrides. Baselines run in sampled mode only."""
     if law != "batista2009" and mode != "sampled":
         raise error(f"controller.law: {law!r} runs in sampled mode only (it sees the USBL "
                     "fix as a vehicle does); set simulation.mode = \"sampled\", or use "
                     "law = \"batista2009\"")
     sec = top.sub("baseline")
-    gains = design_gains(vehicle, Vd, control_period)
-    for key, (_, _, zero_ok) in GAIN_KEYS.items():
-        if sec.has(key):
-            gains[key] = sec.number(key, low=0.0, low_open=not zero_ok)
-    max_pitch = sec.number("max_pitch_deg", default=DEFAULT_MAX_PITCH_DEG, low=0.0,
-                           low_open=True, high=89.0)
-    max_crab = sec.number("max_crab_deg", default=DEFAULT_MAX_CRAB_DEG, low=0.0, low_open=True,
-                          high=89.0)
+    values = design_gains(vehicle, Vd, control_period)
+    for key in BASELINE_KEYS:
+        given = sec.get(key)
+        if given is not None:
+            values[key] = given
     sec.finish()
-    return BaselineGains(
-        Vd=float(Vd), surge_ff_lin=float(vehicle.linear_damping[0]),
-        surge_ff_quad=float(vehicle.quadratic_damping[0]),
-        **{field: float(gains[key]) for key, (field, _, _) in GAIN_KEYS.items()},
-        max_pitch=float(np.deg2rad(max_pitch)), max_crab=float(np.deg2rad(max_crab)))
+    out = {field: float(values[key]) for key, (field, *_) in BASELINE_KEYS.items()}
+    out["max_pitch"] = float(np.deg2rad(out["max_pitch"]))
+    out["max_crab"] = float(np.deg2rad(out["max_crab"]))
+    return BaselineGains(Vd=float(Vd), surge_ff_lin=float(vehicle.linear_damping[0]),
+                         surge_ff_quad=float(vehicle.quadratic_damping[0]), **out)
 
 
 def default_baseline_gains():
