@@ -167,3 +167,14 @@ def test_missing_scipy_names_the_extra(monkeypatch):
 
 def test_parse_laws_keeps_the_order():
     assert parse_laws(" ilos , batista2009") == ["ilos", "batista2009"]
+
+
+def test_compare_on_a_dask_cluster_equals_local(small):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        res = run_compare(short_source(), ["batista2009", "alos"], 4, seed=3,
+                          scheduler=cluster.scheduler_address, sample=0, progress=False)
+    for law in ("batista2009", "alos"):
+        assert [comparable(r) for r in res.campaigns[law].rows] == [
+            comparable(r) for r in small.campaigns[law].rows]
