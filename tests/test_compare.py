@@ -178,3 +178,37 @@ def test_compare_on_a_dask_cluster_equals_local(small):
     for law in ("batista2009", "alos"):
         assert [comparable(r) for r in res.campaigns[law].rows] == [
             comparable(r) for r in small.campaigns[law].rows]
+
+
+def test_interrupt_keeps_finished_runs_starts_no_further_law_and_resume_completes(
+        small, tmp_path, monkeypatch):
+    import usbl_homing.compare as compare
+
+    real = compare.run_campaign
+
+    def interrupting(source, *args, **kw):
+        if source["controller"]["law"] == "pure-pursuit":  # Ctrl-C after its second run
+            seen = []
+
+            def on_row(row):
+                seen.append(row)
+                if len(seen) == 2:
+                    raise KeyboardInterrupt
+            kw["on_row"] = on_row
+            kw["workers"] = 1
+        return real(source, *args, **kw)
+
+    monkeypatch.setattr(compare, "run_campaign", interrupting)
+    out = tmp_path / "cmp"
+    res = run_compare(short_source(), LAWS, 4, seed=3, workers=2, sample=0, out_dir=out,
+                      progress=False)
+    assert res.interrupted and list(res.campaigns) == ["batista2009", "pure-pursuit"]
+    assert 2 <= len(res.campaigns["pure-pursuit"].rows) < 4
+    assert write_compare(out, res, plots=False)["interrupted"] is True
+    monkeypatch.setattr(compare, "run_campaign", real)
+    done = run_compare(short_source(), LAWS, 4, seed=3, workers=2, sample=0, out_dir=out,
+                       resume=True, progress=False)
+    assert not done.interrupted
+    for law in LAWS:
+        assert [comparable(r) for r in done.campaigns[law].rows] == [
+            comparable(r) for r in small.campaigns[law].rows]
