@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .baselines import LAWS, default_baseline_gains
 from .homing import GainArrays, guard_current, initial_free_direction, reference_velocity
 from .rotations import matTvec, quat_normalize, rotmat_from_euler_zyx, rotmat_to_quat
 from .simulation import (BELIEVED_INSIDE, C_STATUS, C_STEP, COLUMNS, CURRENT_MODES,
@@ -98,6 +99,7 @@ def loop_config(sc, rng=None, current_table=None, vehicle=None):
         stop_radius=float(sc.stop_radius), log_every=int(sc.log_every),
         stop_confirmations=int(sc.stop_confirmations),
         **dict(zip(("plant_model", "full", "act"), loop_arrays(getattr(sc, "plant", None)))),
+        law=LAWS[sc.law], baseline=sc.baseline or default_baseline_gains(),
     )
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .plant_full import read_plant_section
+from .baselines import BASELINE_KEYS, LAWS, read_baseline
 from .usbl import ARRAY_PRESETS, MEASUREMENT_MODELS, ReceiverArray
 from .vehicle import ParameterError, Vehicle
 
@@ -206,6 +207,8 @@ FIELDS = [
        doc="what the law is told of the current"),
     _F("controller.current_limit", "number", 0.9, low=0.0, low_open=True, high=0.999,
        doc="the estimate guard: |v̂_c| is kept <= this times V_d"),
+    _F("controller.law", "choice", "batista2009", choices=tuple(LAWS),
+       doc="the paper's law, or a baseline (sampled mode only; docs/comparison.md)"),
     _F("observer.k_obs", "number", 10.0, low=0.0, low_open=True, high=1e4, unit="1/s",
        doc="k_obs of (25)"),
     _F("observer.initial_current_body_mps", "vector", [0.0, 0.0, 0.0], n=3, low=-20.0,
@@ -294,12 +297,17 @@ FIELDS = [
     # the truth plant (plant_full.read_plant_section; docs/vehicles.md)
     _F("plant.model", "choice", "reduced", choices=("reduced", "full"),
        doc="the law's model class (2)/(17), or the vehicle's complete published 6-DOF model"),
+    # the baseline laws' autopilots and guidance (baselines.BASELINE_KEYS)
+    *[_F(f"baseline.{key}", "number", default, low=low, low_open=low_open, high=high, unit=unit,
+         modes=SAMPLED, doc=doc)
+      for key, (_, default, low, low_open, high, unit, doc) in BASELINE_KEYS.items()],
 ]
 FIELD = {f.key: f for f in FIELDS}
 HINTS = {"vehicle.mass_kg": " (M includes added mass: give vehicle.rigid_body_mass_kg and "
                             "vehicle.added_mass_kg, or vehicle.mass_matrix_kg)"}
 SECTIONS = ("vehicle", "array", "target", "initial", "current", "controller", "observer",
-            "simulation", "sensors", "usbl", "actuators", "uncertainty", "random", "plant")
+            "simulation", "sensors", "usbl", "actuators", "uncertainty", "random", "plant",
+            "baseline")
 
 
 def _fmt(x):
@@ -860,6 +868,8 @@ class Scenario:
     estimate_rate: str = "certainty-equivalence"  # the v̂_c rate fed to the law, eq. (27)
     stop_confirmations: int = 1  # consecutive control instants inside before stopping
     plant: object = None  # plant_full.PlantSpec: [plant] model, [actuators] model
+    law: str = "batista2009"  # controller.law: baselines.LAWS
+    baseline: object = None  # baselines.BaselineGains (used by the baseline laws)
 
     @property
     def control_steps(self):
@@ -1108,6 +1118,7 @@ def _build(data, default_name, base_dir="."):
     K3 = _positive_definite("controller.K3", ctl.get("K3"), symmetric=False)
     current_mode = ctl.get("current")
     current_limit = ctl.get("current_limit")
+    law = ctl.get("law")
     ctl.finish()
     gains = Gains(k1=k1, K2=K2, K3=K3, desired_speed=Vd, current_limit=current_limit)
 
@@ -1148,6 +1159,7 @@ def _build(data, default_name, base_dir="."):
     allow_inside = sim.get("allow_inside_r_min")
     stop_confirmations = sim.get("stop_confirmations")
     sim.finish()
+    baseline = read_baseline(top, law, mode, vehicle, Vd, control_period, ScenarioError)
     realism = _read_realism(top, control_period)
     if realism.saturation and not (np.isfinite(vehicle.max_force_N)
                                    and np.all(np.isfinite(vehicle.max_torque_Nm))):
@@ -1171,7 +1183,7 @@ def _build(data, default_name, base_dir="."):
         control_period=control_period, t_max=t_max, stop_radius=stop_radius, r_min=r_min,
         log_every=log_every, realism=realism, random=random_spec, source=data,
         estimate_rate=estimate_rate,
-        stop_confirmations=stop_confirmations, plant=plant,
+        stop_confirmations=stop_confirmations, plant=plant, law=law, baseline=baseline,
     )
     from .checks import check_scenario  # the load-time checks of the whole scenario
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from ._jit import njit
 from . import vec3 as V
+from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
 from .homing import _guard_current, homing_law, law_arrays, law_core
 from .observer import observer_derivative, observer_step
 from .rotations import (cross, euler_zyx_from_rotmat, matTvec, norm3, quat_normalize,
@@ -92,12 +93,14 @@ RunState = namedtuple("RunState", [
     "aux",  # N_AUX scalars: V2, rho, path, e used (3), fresh, guarded, current used (3)
     "counters",  # int64: step, status, instants inside
     "act",  # plant_full.N_ACT: applied τ (6), fin angles, fin commands, logged applied τ (6)
+    "law_state",  # a baseline law's state (baselines.N_BASELINE_STATE)
 ])
 
 LoopConfig = namedtuple("LoopConfig", [
     "target", "current_table", "current_mode", "estimate_rate", "k_obs", "gains", "veh_plant",
     "veh_law", "usbl", "usbl_true", "sensors", "mode", "dt", "control_steps", "n_steps",
     "stop_radius", "log_every", "stop_confirmations", "plant_model", "full", "act",
+    "law", "baseline",  # law: baselines.LAWS; baseline: baselines.BaselineGains
 ])  # plant_model: plant_full.PLANT_*; full, act: plant_full.FullArrays, ActuatorArrays
 
 
@@ -384,12 +387,13 @@ def all_finite(X):
 
 
 @njit
-def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng):
+def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_state):
     """Sampled mode, one control instant: sensors, the USBL fix (or the prediction between
-    fixes), the current the law uses, the law, saturation; then d2 and the observer (or the
-    dead-reckoning predictor) are advanced over the control period. Mutates X, link, metrics
-    and the belief kept in ``aux`` (e used, fresh fix, guarded, current used).
-    Returns (tau, q, z, V2, rho)."""
+    fixes), the current the law uses, the law (the paper's, or a baseline of baselines.py on
+    the same e_use, with its state ``law_state``), saturation; then d2 and the observer (or
+    the dead-reckoning predictor) are advanced over the control period. Mutates X, link,
+    metrics, law_state and the belief kept in ``aux`` (e used, fresh fix, guarded, current
+    used). Returns (tau, q, z, V2, rho)."""
     s = cfg.sensors
     T = cfg.control_steps * cfg.dt
     v_r, omega, R_m, accel = onboard_measurements(X, tau_prev, s, cfg.veh_plant, rng)
@@ -428,15 +432,22 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng):
     # The observer's innovation this instant (zero without a fresh fix: no measurement).
     e_obs = e_use if fresh else X[16:19]
     vc_t, c_rate, c_accel, guard = law_current(t, X, R_m, V.tup(omega), e_obs, cfg)
-    tau_t, omega_g, q_t, z_t, V2, _, _, guarded = law_core(
-        d, rho, V.tup(v_r), vc_t, c_rate, c_accel, V.tup(omega), R_m,
-        (X[13], X[14], X[15]), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), cfg.gains,
-        cfg.veh_law, V.tup(accel), s.use_accel, guard)
+    if cfg.law == LAW_BATISTA:
+        tau_t, omega_g, q_t, z_t, V2, _, _, guarded = law_core(
+            d, rho, V.tup(v_r), vc_t, c_rate, c_accel, V.tup(omega), R_m,
+            (X[13], X[14], X[15]), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), cfg.gains,
+            cfg.veh_law, V.tup(accel), s.use_accel, guard)
+        d2 = rotate_tuple(V.scale(T, omega_g), (X[13], X[14], X[15]))  # exp(S(ω_g) T) d2
+        X[13], X[14], X[15] = d2[0], d2[1], d2[2]
+    else:  # a baseline on the same e_use; z carries its own errors, q_ref is left as is
+        tau_t, z_t = baseline_step(cfg.law, V.tup(e_use), V.tup(v_r), V.tup(omega), R_m, T,
+                                   cfg.baseline, law_state, s)
+        q_t = (q_ref[0], q_ref[1], q_ref[2], q_ref[3])
+        V2 = 0.0
+        guarded = False
     tau, q, z = law_arrays(tau_t, q_t, z_t)
     keep_belief(aux, e_use, fresh, guarded, vc_t, cfg)
     flags = saturate_inplace(tau, s)
-    d2 = rotate_tuple(V.scale(T, omega_g), (X[13], X[14], X[15]))  # d2 <- exp(S(ω_g) T) d2
-    X[13], X[14], X[15] = d2[0], d2[1], d2[2]
     if fresh and cfg.current_mode == CURRENT_OBSERVER:
         X[16:22] = observer_step(X[16:22], e_use, v_r, omega, cfg.k_obs, T)
     elif fresh:
@@ -544,7 +555,8 @@ def new_run_state(X0, q_ref0):
     counters[C_STATUS] = RUNNING
     return RunState(X=np.array(X0, dtype=float), q_ref=np.array(q_ref0, dtype=float),
                     metrics=metrics, link=np.zeros(N_LINK), tau=np.zeros(4), z=np.zeros(8),
-                    aux=aux, counters=counters, act=np.zeros(N_ACT))
+                    aux=aux, counters=counters, act=np.zeros(N_ACT),
+                    law_state=np.zeros(N_BASELINE_STATE))
 
 
 @njit
@@ -621,7 +633,7 @@ def advance_sampled(st, cfg, log, rng, step_end):
             ping(t, X, link, metrics, target, sensors, usbl, usbl_true, rng)
         if step % control_steps == 0:
             tau_n, q, z, V2, rho = control_instant(t, X, q_ref, tau, link, metrics, aux, cfg,
-                                                   rng)
+                                                   rng, st.law_state)
             tau[:] = tau_n
             q_ref[:] = q
             if full:
