@@ -38,7 +38,7 @@ def test_a_shown_vehicle_saved_as_a_file_is_the_preset(tmp_path, capsys):
         warnings.simplefilter("always")
         assert load_scenario(tmp_path / "s.toml").vehicle.weight_N == 301.0
     (tmp_path / "my-auv.toml").write_text((tmp_path / "my-auv.toml").read_text().replace(
-        "[model]", "[model]\ncolour = 3"))
+        "\n[model]\n", "\n[model]\ncolour = 3\n", 1))
     assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o")]) == 2
     assert "[model].colour" in capsys.readouterr().err
 

@@ -6,9 +6,12 @@ every position view; artists a test (or a reader's script) may look for carry a 
 ``"start"``, ``"target"``, ``"stop-radius"``, ``"limit"``, ``"clipped"``.
 """
 
+import os
+
 import matplotlib
 
-matplotlib.use("Agg")
+if not os.environ.get("MPLBACKEND"):  # Jupyter's kernel sets its inline backend here
+    matplotlib.use("Agg")  # files only: no display needed, none opened
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
