@@ -12,7 +12,7 @@ from . import vec3 as V
 
 
 @njit
-def _rate(e_hat, vc_hat, e, v_r, omega, k_obs):
+def observer_rate(e_hat, vc_hat, e, v_r, omega, k_obs):
     """(25) on tuples: (ê̇, v̂̇_c)."""
     e_til = V.sub(e, e_hat)
     de = V.add(V.add(V.neg(V.add(v_r, vc_hat)), V.neg(V.cross(omega, e))),
@@ -24,7 +24,7 @@ def _rate(e_hat, vc_hat, e, v_r, omega, k_obs):
 @njit
 def observer_derivative(xo, e, v_r, omega, k_obs):
     """ê̇ = -v_r - v̂_c - S(ω)e + [S(ω) + k_obs I](e - ê);  v̂̇_c = -S(ω)v̂_c - (e - ê)."""
-    de, dv = _rate((xo[0], xo[1], xo[2]), (xo[3], xo[4], xo[5]), V.tup(e), V.tup(v_r),
+    de, dv = observer_rate((xo[0], xo[1], xo[2]), (xo[3], xo[4], xo[5]), V.tup(e), V.tup(v_r),
                    V.tup(omega), k_obs)
     dxo = np.empty(6)
     dxo[0], dxo[1], dxo[2] = de
@@ -47,10 +47,10 @@ def observer_step(xo, e, v_r, omega, k_obs, dt):
     h = 0.5 * dt
     e_mid = V.axpy(h, e_rate, e)
     e_end = V.axpy(dt, e_rate, e)
-    ka1, kb1 = _rate(a, b, e, v_r, omega, k_obs)
-    ka2, kb2 = _rate(V.axpy(h, ka1, a), V.axpy(h, kb1, b), e_mid, v_r, omega, k_obs)
-    ka3, kb3 = _rate(V.axpy(h, ka2, a), V.axpy(h, kb2, b), e_mid, v_r, omega, k_obs)
-    ka4, kb4 = _rate(V.axpy(dt, ka3, a), V.axpy(dt, kb3, b), e_end, v_r, omega, k_obs)
+    ka1, kb1 = observer_rate(a, b, e, v_r, omega, k_obs)
+    ka2, kb2 = observer_rate(V.axpy(h, ka1, a), V.axpy(h, kb1, b), e_mid, v_r, omega, k_obs)
+    ka3, kb3 = observer_rate(V.axpy(h, ka2, a), V.axpy(h, kb2, b), e_mid, v_r, omega, k_obs)
+    ka4, kb4 = observer_rate(V.axpy(dt, ka3, a), V.axpy(dt, kb3, b), e_end, v_r, omega, k_obs)
     out = np.empty(6)
     for i in range(3):
         out[i] = a[i] + dt / 6.0 * (ka1[i] + 2.0 * ka2[i] + 2.0 * ka3[i] + ka4[i])

@@ -79,10 +79,10 @@ def quat_normalize(q):
 
 
 @njit
-def quat_to_rotmat(q):
-    """Rotation matrix of a unit quaternion (body to NED)."""
+def quat_to_rotmat_into(q, R):
+    """Rotation matrix of a unit quaternion (body to NED) into the 3x3 array R; ``q`` any
+    4-sequence (an array, or a tuple: nothing allocated)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
-    R = np.empty((3, 3))
     R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
     R[0, 1] = 2.0 * (x * y - w * z)
     R[0, 2] = 2.0 * (x * z + w * y)
@@ -92,6 +92,13 @@ def quat_to_rotmat(q):
     R[2, 0] = 2.0 * (x * z - w * y)
     R[2, 1] = 2.0 * (y * z + w * x)
     R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@njit
+def quat_to_rotmat(q):
+    """Rotation matrix of a unit quaternion (body to NED)."""
+    R = np.empty((3, 3))
+    quat_to_rotmat_into(q, R)
     return R
 
 

@@ -15,8 +15,7 @@ from . import vec3 as V
 from ._jit import njit
 from .rotations import (dot3, euler_zyx_from_rotmat, matmul3, matTvec, norm3,
                         quat_to_rotmat, rotmat_from_euler_zyx, solve3)
-from .usbl import (PLANE_WAVE, estimate_position, estimate_position_from_times, measure,
-                   times_of_arrival)
+from .usbl import estimate_position, estimate_position_from_times, measure, times_into
 from .vehicle import linear_acceleration
 
 SensorConfig = namedtuple("SensorConfig", [
@@ -114,13 +113,7 @@ def usbl_fix(X, rho_ping, target, s, usbl, ut, rng):
     if s.noisy:
         n = ut.receivers.shape[0]
         t = np.empty(n)
-        if ut.model == PLANE_WAVE:
-            d = e_a / norm3(e_a)
-            for i in range(n):
-                t[i] = -(d[0] * ut.receivers[i, 0] + d[1] * ut.receivers[i, 1]
-                         + d[2] * ut.receivers[i, 2]) / ut.sound_speed
-        else:  # a common offset of the times cancels in every TDOA (rows of B sum to 0)
-            t = times_of_arrival(e_a, ut)
+        times_into(e_a, ut, t)
         if s.toa_sigma > 0:
             for i in range(n):
                 t[i] += s.toa_sigma * rng.standard_normal()

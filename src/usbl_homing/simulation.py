@@ -18,18 +18,18 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import njit, njit_inline
 from . import vec3 as V
 from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
-from .homing import _guard_current, homing_law, law_arrays, law_core
-from .observer import observer_derivative, observer_step
-from .rotations import (cross, euler_zyx_from_rotmat, matTvec, norm3, quat_normalize,
-                        quat_to_rotmat, rotate_tuple)
+from .homing import _guard_current, law_arrays, law_core
+from .observer import observer_rate, observer_step
+from .rotations import (cross, euler_zyx_from_rotmat, norm3, quat_to_rotmat,
+                        quat_to_rotmat_into, rotate_tuple)
 from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED,
                       M_PATH, M_PEAK, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
                       M_T_REACH, M_USED, N_LINK, N_METRICS, gate_accepts, onboard_measurements,
                       predict_step, saturate_inplace, true_position_body, usbl_fix)
-from .usbl import estimate_position, measure
+from .usbl import fix_from_geometry
 from .vehicle import N_PLANT, plant_derivative_into, plant_rates
 from .plant_full import (ACT_FINS, LOG_COLUMNS, N_ACT, N_FINS, N_LOG, N_SCRATCH, PLANT_FULL,
                          allocate, applied_for_log, full_rates, move_fins, rk4_full_inplace)
@@ -186,15 +186,22 @@ def current_at(t, table):
     return V.arr(c), V.arr(c_dot), V.arr(c_ddot)
 
 
+@njit_inline
+def sense_into(X, target, usbl, R, times):
+    """Noise-free sensors and the USBL fix at closed-loop state X, allocating nothing: the
+    attitude into R (3x3), the fix from the receivers' times of arrival (``times``: scratch)
+    by eqs. (4), (24) in the G·B form (``usbl.fix_from_geometry``). Returns (e, d, rho)."""
+    quat_to_rotmat_into((X[3], X[4], X[5], X[6]), R)
+    e_true = V.mtv(R, (target[0] - X[0], target[1] - X[1], target[2] - X[2]))
+    return fix_from_geometry(e_true, usbl, times)
+
+
 @njit
 def sense(X, target, usbl):
-    """Noise-free sensors and USBL estimation at closed-loop state X.
-    Returns (R, e, d, rho, v_r, omega)."""
-    R = quat_to_rotmat(X[3:7])
-    e_true = matTvec(R, target - X[0:3])
-    delta, rho_a = measure(e_true, usbl)
-    e, d, rho = estimate_position(delta, rho_a, usbl)
-    return R, e, d, rho, X[7:10].copy(), X[10:13].copy()
+    """``sense_into`` with new arrays: (R, e, d, rho, v_r, omega)."""
+    R = np.empty((3, 3))
+    e, d, rho = sense_into(X, target, usbl, R, np.empty(usbl.receivers.shape[0]))
+    return R, V.arr(e), V.arr(d), rho, X[7:10].copy(), X[10:13].copy()
 
 
 @njit
@@ -202,13 +209,21 @@ def law_current(t, X, R, omega, e, cfg):
     """What the law is told of the current, by ``cfg.current_mode`` (body axes, tuples):
     (v_c, Rᵀċ, Rᵀc̈, guard) - see ``homing.law_core``. ``e``: the target position the
     observer is fed now (its innovation e - ê enters the rate of (25))."""
+    return current_for_law(t, X, R, omega, e, cfg.current_mode, cfg.estimate_rate,
+                           cfg.current_table)
+
+
+@njit
+def current_for_law(t, X, R, omega, e, current_mode, estimate_rate, table):
+    """``law_current`` on the fields it uses (the hot path passes no LoopConfig: each
+    call with it counts references to its ~50 arrays, about 0.5 µs)."""
     zero = (0.0, 0.0, 0.0)
-    if cfg.current_mode == CURRENT_KNOWN:  # Section V-A, and its rates when it varies
-        c, c_dot, c_ddot = current_derivatives(t, cfg.current_table)
+    if current_mode == CURRENT_KNOWN:  # Section V-A, and its rates when it varies
+        c, c_dot, c_ddot = current_derivatives(t, table)
         return V.mtv(R, c), V.mtv(R, c_dot), V.mtv(R, c_ddot), False
-    if cfg.current_mode == CURRENT_OBSERVER:
+    if current_mode == CURRENT_OBSERVER:
         v_c = (X[19], X[20], X[21])
-        if cfg.estimate_rate == RATE_OBSERVER:
+        if estimate_rate == RATE_OBSERVER:
             # The whole rate of (25): v̂̇_c = -S(ω)v̂_c - ẽ, i.e. Rᵀċ = -ẽ, with the innovation
             # taken as constant in NED for ω̇_d (Rᵀc̈ = 0: by (26), d/dt(Rẽ) = -R(k_obs ẽ + ṽ_c)
             # and ṽ_c ≈ -k_obs ẽ once ẽ follows ṽ_c; docs/theory-currents.md).
@@ -220,7 +235,7 @@ def law_current(t, X, R, omega, e, cfg):
 
 
 @njit
-def keep_belief(aux, e, fresh, guarded, v_c, cfg):
+def keep_belief(aux, e, fresh, guarded, v_c, gains):
     """What the law believed at this evaluation, for the log: the target position e (body),
     whether it came from a fresh fix, and the current it used (after the estimate guard)."""
     for i in range(3):
@@ -230,51 +245,134 @@ def keep_belief(aux, e, fresh, guarded, v_c, cfg):
     used = V.tup(v_c)
     if guarded:  # the law scaled it back (an estimate, or a known current beyond V_d)
         zero = (0.0, 0.0, 0.0)
-        used = _guard_current(used, zero, zero, cfg.gains.Vd, cfg.gains.current_limit)[0]
+        used = _guard_current(used, zero, zero, gains.Vd, gains.current_limit)[0]
     for i in range(3):
         aux[A_VC_USED + i] = used[i]
 
 
+# Scratch of the continuous loop (``ContinuousWork``): R (3x3), the receivers' times of
+# arrival, and for the full plant its τ (6), fin angles (4, zero), current (3) and scratch.
+F_TAU6, F_FINS, F_VC, F_SCRATCH = 0, 6, 10, 13
+N_FULL_WORK = F_SCRATCH + N_SCRATCH
+ContinuousWork = namedtuple("ContinuousWork", ["k1", "k", "acc", "xt", "R", "times", "full"])
+
+
 @njit
-def evaluate(t, X, q_ref, cfg):
-    """Sensors, observer and law at X, and Ẋ of the continuous closed loop there: plant,
-    ḋ2 = S(ω_g) d2 and the observer (25). Returns (Ẋ, tau, q, z, V2, rho, e, guarded,
-    v_c) (the last three: the belief, for the log; v_c before the guard)."""
-    R, e, d, rho, v_r, omega = sense(X, cfg.target, cfg.usbl)
-    v_c, c_rate, c_accel, guard = law_current(t, X, R, omega, e, cfg)
-    tau, omega_g, q, z, V2, _, _, guarded = homing_law(
-        d, rho, v_r, V.arr(v_c), V.arr(c_rate), V.arr(c_accel), omega, R, X[13:16], q_ref,
-        cfg.gains, cfg.veh_law, np.zeros(3), False, guard)
-    dX = np.zeros(N_STATE)
-    vc = np.empty(3)
-    current_into(t, cfg.current_table, vc)
-    if cfg.plant_model == PLANT_FULL:  # ideal actuators (fins need the sampled loop)
-        tau6 = np.array([tau[0], 0.0, 0.0, tau[1], tau[2], tau[3]])
-        full_rates(X, tau6, np.zeros(N_FINS), False, cfg.full, vc, dX, np.empty(N_SCRATCH))
+def continuous_work(n_receivers):
+    """The scratch arrays of one continuous run (allocated once per kernel call)."""
+    return ContinuousWork(k1=np.empty(N_STATE), k=np.empty(N_STATE), acc=np.empty(N_STATE),
+                          xt=np.empty(N_STATE), R=np.empty((3, 3)),
+                          times=np.empty(n_receivers), full=np.zeros(N_FULL_WORK))
+
+
+@njit
+def evaluate_into(t, X, q_ref, cfg, out, R, times, fw):
+    """Sensors, observer and law at X, and Ẋ of the continuous closed loop there into
+    ``out`` (N_STATE): plant, ḋ2 = S(ω_g) d2 and the observer (25); R, times, fw: scratch
+    (``ContinuousWork``). Returns tuples (tau, q, z, V2, rho, e, guarded, v_c) (the last
+    three: the belief, for the log; v_c before the guard)."""
+    return evaluate_fields(t, X, q_ref, cfg.target, cfg.usbl, cfg.current_table,
+                           cfg.current_mode, cfg.estimate_rate, cfg.k_obs, cfg.gains,
+                           cfg.veh_law, cfg.veh_plant, cfg.plant_model, cfg.full, out, R, times,
+                           fw)
+
+
+@njit_inline
+def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rate, k_obs, gains,
+                    veh_law, veh_plant, plant_model, full, out, R, times, fw):
+    """``evaluate_into`` on the LoopConfig fields it uses, unpacked once per kernel call (a
+    LoopConfig passed or read in the hot loop costs reference counts of its ~50 arrays);
+    inlined into the kernel."""
+    e, d, rho = sense_into(X, target, usbl, R, times)
+    v_r = (X[7], X[8], X[9])
+    omega = (X[10], X[11], X[12])
+    d2 = (X[13], X[14], X[15])
+    v_c, c_rate, c_accel, guard = current_for_law(t, X, R, omega, e, current_mode,
+                                                  estimate_rate, table)
+    tau, omega_g, q, z, V2, _, _, guarded = law_core(
+        d, rho, v_r, v_c, c_rate, c_accel, omega, R, d2, (q_ref[0], q_ref[1], q_ref[2], q_ref[3]),
+        gains, veh_law, (0.0, 0.0, 0.0), False, guard)
+    vc = current_derivatives(t, table)[0]
+    if plant_model == PLANT_FULL:  # ideal actuators (fins need the sampled loop)
+        fw[F_TAU6] = tau[0]
+        fw[F_TAU6 + 1] = 0.0
+        fw[F_TAU6 + 2] = 0.0
+        for i in range(3):
+            fw[F_TAU6 + 3 + i] = tau[1 + i]
+            fw[F_VC + i] = vc[i]
+        full_rates(X, fw[F_TAU6:F_FINS], fw[F_FINS:F_VC], False, full, fw[F_VC:F_SCRATCH],
+                   out, fw[F_SCRATCH:])
     else:
-        plant_derivative_into(X, tau, cfg.veh_plant, vc, dX)  # fills dX[0:13]
-    dX[13:16] = cross(omega_g, X[13:16])
-    if cfg.current_mode == CURRENT_OBSERVER:
-        dX[16:22] = observer_derivative(X[16:22], e, v_r, omega, cfg.k_obs)
-    return dX, tau, q, z, V2, rho, e, guarded, v_c
+        plant_derivative_into(X, tau, veh_plant, vc, out)  # fills out[0:13]
+    d2_rate = V.cross(omega_g, d2)
+    for i in range(3):
+        out[13 + i] = d2_rate[i]
+    if current_mode == CURRENT_OBSERVER:
+        de, dv = observer_rate((X[16], X[17], X[18]), (X[19], X[20], X[21]), e, v_r, omega,
+                               k_obs)
+        for i in range(3):
+            out[16 + i] = de[i]
+            out[19 + i] = dv[i]
+    else:
+        for i in range(16, N_STATE):
+            out[i] = 0.0
+    return tau, q, z, V2, rho, e, guarded, v_c
 
 
 @njit
 def closed_loop_derivative(t, X, q_ref, cfg):
-    """Ẋ of the continuous closed loop (see ``evaluate``)."""
-    return evaluate(t, X, q_ref, cfg)[0]
+    """Ẋ of the continuous closed loop (see ``evaluate_into``), as a new array."""
+    w = continuous_work(cfg.usbl.receivers.shape[0])
+    evaluate_into(t, X, q_ref, cfg, w.k1, w.R, w.times, w.full)
+    return w.k1
 
 
 @njit
-def rk4_closed_loop(t, X, q_ref, dt, cfg, k1=None):
-    """One RK4 step of the whole continuous loop; ``k1``, Ẋ at (t, X), if already known."""
-    if k1 is None:
-        k1 = closed_loop_derivative(t, X, q_ref, cfg)
-    k2 = closed_loop_derivative(t + 0.5 * dt, X + 0.5 * dt * k1, q_ref, cfg)
-    k3 = closed_loop_derivative(t + 0.5 * dt, X + 0.5 * dt * k2, q_ref, cfg)
-    k4 = closed_loop_derivative(t + dt, X + dt * k3, q_ref, cfg)
-    Xn = X + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    Xn[3:7] = quat_normalize(Xn[3:7])
+def rk4_closed_loop_inplace(t, X, q_ref, dt, cfg, w):
+    """One RK4 step of the whole continuous loop (see ``rk4_step_fields``)."""
+    rk4_step_fields(t, X, q_ref, dt, cfg.target, cfg.usbl, cfg.current_table, cfg.current_mode,
+                    cfg.estimate_rate, cfg.k_obs, cfg.gains, cfg.veh_law, cfg.veh_plant,
+                    cfg.plant_model, cfg.full, w)
+
+
+@njit_inline
+def rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate_rate, k_obs,
+                    gains, veh_law, veh_plant, plant_model, full, w):
+    """One RK4 step of the whole continuous loop, in place, with ``w.k1`` = Ẋ at (t, X)
+    already evaluated (``evaluate_into``); ``w``: the run's ContinuousWork, so nothing is
+    allocated. X += dt/6 (k1 + 2 k2 + 2 k3 + k4), then the quaternion renormalised.
+    Inlined, with ``evaluate_into``, into the kernel (one call site for k2..k4)."""
+    k1, k, acc, xt, R, times, fw = w.k1, w.k, w.acc, w.xt, w.R, w.times, w.full
+    h = 0.5 * dt
+    for i in range(N_STATE):
+        acc[i] = k1[i]
+        xt[i] = X[i] + h * k1[i]
+    for stage in range(3):  # k2, k3, k4
+        evaluate_fields(t + dt if stage == 2 else t + h, xt, q_ref, target, usbl, table,
+                        current_mode, estimate_rate, k_obs, gains, veh_law, veh_plant,
+                        plant_model, full, k, R, times, fw)
+        if stage < 2:
+            ahead = h if stage == 0 else dt
+            for i in range(N_STATE):
+                acc[i] += 2.0 * k[i]
+                xt[i] = X[i] + ahead * k[i]
+        else:
+            for i in range(N_STATE):
+                acc[i] += k[i]
+    for i in range(N_STATE):
+        X[i] += dt / 6.0 * acc[i]
+    n = np.sqrt(X[3] * X[3] + X[4] * X[4] + X[5] * X[5] + X[6] * X[6])
+    for i in range(3, 7):
+        X[i] /= n
+
+
+@njit
+def rk4_closed_loop(t, X, q_ref, dt, cfg):
+    """``rk4_closed_loop_inplace`` on a copy: the new state."""
+    w = continuous_work(cfg.usbl.receivers.shape[0])
+    evaluate_into(t, X, q_ref, cfg, w.k1, w.R, w.times, w.full)
+    Xn = X.copy()
+    rk4_closed_loop_inplace(t, Xn, q_ref, dt, cfg, w)
     return Xn
 
 
@@ -363,13 +461,12 @@ def write_row(log, row, t, st, target, current_table, current_mode):
 
 
 @njit
-def log_actuators(st, cfg):
+def log_actuators(st, plant_model, act_model, full):
     """The applied generalized force for the log (RunState.act[14:20]): the actuators' at the
     current state on the full plant, the command itself with ideal actuators on the reduced."""
     act = st.act
-    if cfg.plant_model == PLANT_FULL:
-        applied_for_log(st.X, act[0:6], act[6:10], cfg.act.model == ACT_FINS, cfg.full,
-                        act[14:20])
+    if plant_model == PLANT_FULL:
+        applied_for_log(st.X, act[0:6], act[6:10], act_model == ACT_FINS, full, act[14:20])
     else:
         for i in range(6):
             act[14 + i] = 0.0
@@ -400,7 +497,8 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_sta
     if cfg.current_mode == CURRENT_OBSERVER:
         v_c = X[19:22].copy()
     else:
-        v_c = V.arr(law_current(t, X, R_m, V.tup(omega), (0.0, 0.0, 0.0), cfg)[0])
+        v_c = V.arr(current_for_law(t, X, R_m, V.tup(omega), (0.0, 0.0, 0.0), cfg.current_mode,
+                                    cfg.estimate_rate, cfg.current_table)[0])
 
     # The fix delivered since the last instant, brought forward to now (age t - t_fix).
     fresh = False
@@ -431,7 +529,9 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_sta
     d = (e_use[0] / rho, e_use[1] / rho, e_use[2] / rho)
     # The observer's innovation this instant (zero without a fresh fix: no measurement).
     e_obs = e_use if fresh else X[16:19]
-    vc_t, c_rate, c_accel, guard = law_current(t, X, R_m, V.tup(omega), e_obs, cfg)
+    vc_t, c_rate, c_accel, guard = current_for_law(t, X, R_m, V.tup(omega), e_obs,
+                                                    cfg.current_mode, cfg.estimate_rate,
+                                                    cfg.current_table)
     if cfg.law == LAW_BATISTA:
         tau_t, omega_g, q_t, z_t, V2, _, _, guarded = law_core(
             d, rho, V.tup(v_r), vc_t, c_rate, c_accel, V.tup(omega), R_m,
@@ -446,7 +546,7 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_sta
         V2 = 0.0
         guarded = False
     tau, q, z = law_arrays(tau_t, q_t, z_t)
-    keep_belief(aux, e_use, fresh, guarded, vc_t, cfg)
+    keep_belief(aux, e_use, fresh, guarded, vc_t, cfg.gains)
     flags = saturate_inplace(tau, s)
     if fresh and cfg.current_mode == CURRENT_OBSERVER:
         X[16:22] = observer_step(X[16:22], e_use, v_r, omega, cfg.k_obs, T)
@@ -516,20 +616,21 @@ def current_step_mean(t, dt, table, out):
 
 
 @njit
-def termination(step, t, X, rho, V2, cfg, counters, metrics):
+def termination(step, t, X, rho, V2, stop_radius, stop_confirmations, n_steps, counters,
+                metrics):
     """After the law has run at ``step``: (done, status). The stop rule is the vehicle's:
     its measured or predicted range ``rho`` inside the stop radius at ``stop_confirmations``
     consecutive evaluations; the verdict on the truth comes later."""
     if not all_finite(X) or not np.isfinite(V2):
         return True, NOT_FINITE
-    if rho < cfg.stop_radius:
+    if rho < stop_radius:
         counters[C_INSIDE] += 1
-        if counters[C_INSIDE] >= cfg.stop_confirmations:
+        if counters[C_INSIDE] >= stop_confirmations:
             metrics[M_T_REACH] = t
             return True, BELIEVED_INSIDE
     else:
         counters[C_INSIDE] = 0
-    return step >= cfg.n_steps, TIME_OUT
+    return step >= n_steps, TIME_OUT
 
 
 @njit
@@ -563,40 +664,55 @@ def new_run_state(X0, q_ref0):
 def advance_continuous(st, cfg, log, step_end):
     """The paper's idealisation, law and observer inside every RK4 stage, from the state's
     step up to ``step_end`` (or the run's end). Writes log rows from row 0 of ``log``;
-    returns the rows written. The run has ended when ``st.counters[C_STATUS] != RUNNING``."""
-    X, q_ref, metrics = st.X, st.q_ref, st.metrics
+    returns the rows written. The run has ended when ``counters[C_STATUS] != RUNNING``."""
+    X, q_ref, metrics, aux, counters = st.X, st.q_ref, st.metrics, st.aux, st.counters
+    tau_held, z_held, act = st.tau, st.z, st.act
     row = 0
-    step = st.counters[C_STEP]
+    step = counters[C_STEP]
     p_old = np.empty(3)
-    log_every = cfg.log_every
+    log_every, dt = cfg.log_every, cfg.dt
+    stop_radius, stop_confirmations, n_steps = cfg.stop_radius, cfg.stop_confirmations, cfg.n_steps
+    full = cfg.plant_model == PLANT_FULL
+    w = continuous_work(cfg.usbl.receivers.shape[0])
+    # the fields the loop uses, unpacked once (see ``evaluate_fields``)
+    target, usbl, table, current_mode = cfg.target, cfg.usbl, cfg.current_table, cfg.current_mode
+    estimate_rate, k_obs, gains, veh_law = cfg.estimate_rate, cfg.k_obs, cfg.gains, cfg.veh_law
+    veh_plant, plant_model, full_arrays = cfg.veh_plant, cfg.plant_model, cfg.full
+    act_model = cfg.act.model
     while True:
-        t = step * cfg.dt
-        k1, tau, q, z, V2, rho, e, guarded, v_c = evaluate(t, X, q_ref, cfg)
-        q_ref[:] = q
-        st.tau[:] = tau
-        st.z[:] = z
-        st.aux[A_V2] = V2
-        st.aux[A_RHO] = rho
-        keep_belief(st.aux, e, True, guarded, v_c, cfg)
-        done, status = termination(step, t, X, rho, V2, cfg, st.counters, metrics)
+        t = step * dt
+        tau, q, z, V2, rho, e, guarded, v_c = evaluate_fields(
+            t, X, q_ref, target, usbl, table, current_mode, estimate_rate, k_obs, gains,
+            veh_law, veh_plant, plant_model, full_arrays, w.k1, w.R, w.times, w.full)
+        for i in range(4):
+            q_ref[i] = q[i]
+            tau_held[i] = tau[i]
+        for i in range(8):
+            z_held[i] = z[i]
+        aux[A_V2] = V2
+        aux[A_RHO] = rho
+        keep_belief(aux, e, True, guarded, v_c, gains)
+        done, status = termination(step, t, X, rho, V2, stop_radius, stop_confirmations,
+                                   n_steps, counters, metrics)
         if (step % log_every == 0 or done) and row < log.shape[0]:
-            if cfg.plant_model == PLANT_FULL:
-                st.act[0] = tau[0]
+            if full:
+                act[0] = tau[0]
                 for i in range(3):
-                    st.act[3 + i] = tau[1 + i]
-            log_actuators(st, cfg)
-            write_row(log, row, t, st, cfg.target, cfg.current_table, cfg.current_mode)
+                    act[3 + i] = tau[1 + i]
+            log_actuators(st, plant_model, act_model, full_arrays)
+            write_row(log, row, t, st, target, table, current_mode)
             row += 1
         if done:
-            st.counters[C_STEP] = step
-            st.counters[C_STATUS] = status
+            counters[C_STEP] = step
+            counters[C_STATUS] = status
             return row
-        p_old[:] = X[0:3]
-        X[:] = rk4_closed_loop(t, X, q_ref, cfg.dt, cfg, k1)
-        account(X, p_old, tau, cfg.dt, metrics)
+        p_old[0], p_old[1], p_old[2] = X[0], X[1], X[2]
+        rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate_rate,
+                        k_obs, gains, veh_law, veh_plant, plant_model, full_arrays, w)
+        account(X, p_old, tau_held, dt, metrics)
         step += 1
         if step >= step_end:  # the slice ends; the next one starts at this step
-            st.counters[C_STEP] = step
+            counters[C_STEP] = step
             return row
 
 
@@ -614,6 +730,7 @@ def advance_sampled(st, cfg, log, rng, step_end):
     ping_steps = cfg.sensors.ping_steps if cfg.sensors.ping_steps > 0 else cfg.control_steps
     control_steps, dt, table, veh = cfg.control_steps, cfg.dt, cfg.current_table, cfg.veh_plant
     n_steps, log_every = cfg.n_steps, cfg.log_every
+    stop_radius, stop_confirmations = cfg.stop_radius, cfg.stop_confirmations
     target, sensors, usbl, usbl_true = cfg.target, cfg.sensors, cfg.usbl, cfg.usbl_true
     path = aux[A_PATH]
     constant_current = table.shape[0] == 1
@@ -642,7 +759,8 @@ def advance_sampled(st, cfg, log, rng, step_end):
             aux[A_V2] = V2
             aux[A_RHO] = rho
             # the state only matters to the law at its instants: check it there
-            done, status = termination(step, t, X, rho, V2, cfg, st.counters, metrics)
+            done, status = termination(step, t, X, rho, V2, stop_radius, stop_confirmations,
+                                   n_steps, st.counters, metrics)
             for i in range(4):
                 a = abs(tau[i])
                 if a > metrics[M_PEAK + i]:
@@ -650,7 +768,7 @@ def advance_sampled(st, cfg, log, rng, step_end):
         if step >= n_steps:
             done = True
         if (step % log_every == 0 or done) and row < log.shape[0]:
-            log_actuators(st, cfg)
+            log_actuators(st, cfg.plant_model, cfg.act.model, cfg.full)
             write_row(log, row, t, st, target, table, cfg.current_mode)
             row += 1
         if done:

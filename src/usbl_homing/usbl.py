@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import njit, njit_inline
 from .rotations import norm3
 from .vehicle import ParameterError
 
@@ -177,17 +177,59 @@ def tdoa_plane_wave(e_a, usbl):
     return delta
 
 
+@njit_inline
+def plane_wave_time(d, i, usbl):
+    """Receiver i's time of arrival of a plane wave from direction d (unit, array frame),
+    -dᵀr_i / V_S: eq. (3) per receiver (a common offset of the times cancels in every TDOA,
+    the rows of B summing to 0)."""
+    r = usbl.receivers
+    return -(d[0] * r[i, 0] + d[1] * r[i, 1] + d[2] * r[i, 2]) / usbl.sound_speed
+
+
+@njit_inline
+def spherical_time(e_a, i, usbl):
+    """Receiver i's exact one-way time from the transponder at e_a, |e_a - r_i| / V_S."""
+    dx = e_a[0] - usbl.receivers[i, 0]
+    dy = e_a[1] - usbl.receivers[i, 1]
+    dz = e_a[2] - usbl.receivers[i, 2]
+    return np.sqrt(dx * dx + dy * dy + dz * dz) / usbl.sound_speed
+
+
 @njit
 def times_of_arrival(e_a, usbl):
     """t_i = |e_a - r_i| / V_S: exact one-way times from the transponder to each receiver."""
     n = usbl.receivers.shape[0]
     t = np.empty(n)
     for i in range(n):
-        dx = e_a[0] - usbl.receivers[i, 0]
-        dy = e_a[1] - usbl.receivers[i, 1]
-        dz = e_a[2] - usbl.receivers[i, 2]
-        t[i] = np.sqrt(dx * dx + dy * dy + dz * dz) / usbl.sound_speed
+        t[i] = spherical_time(e_a, i, usbl)
     return t
+
+
+@njit_inline
+def times_into(e_a, usbl, t):
+    """Each receiver's time of arrival from a transponder at e_a (array frame), by the
+    array's measurement model, into ``t`` (N): no allocation."""
+    if usbl.model == PLANE_WAVE:
+        n = np.sqrt(e_a[0] * e_a[0] + e_a[1] * e_a[1] + e_a[2] * e_a[2])
+        d = (e_a[0] / n, e_a[1] / n, e_a[2] / n)
+        for i in range(t.shape[0]):
+            t[i] = plane_wave_time(d, i, usbl)
+    else:
+        for i in range(t.shape[0]):
+            t[i] = spherical_time(e_a, i, usbl)
+
+
+@njit_inline
+def fix_from_geometry(e_body, usbl, t):
+    """The noise-free fix of a transponder at ``e_body`` (body frame) from the receivers'
+    times of arrival (``t``: N floats of scratch) in the G·B form of
+    ``estimate_position_from_times``; tuples (e, d, ρ), nothing allocated. Equal to
+    ``estimate_position(*measure(e_body, usbl), usbl)`` up to rounding."""
+    m = usbl.mount
+    e_a = (e_body[0] - m[0], e_body[1] - m[1], e_body[2] - m[2])
+    rho_a = np.sqrt(e_a[0] * e_a[0] + e_a[1] * e_a[1] + e_a[2] * e_a[2])
+    times_into(e_a, usbl, t)
+    return position_from_direction_t(times_product(usbl.GB, t), rho_a, m)
 
 
 @njit
@@ -226,20 +268,46 @@ def estimate_position_from_times(t, rho_a, usbl):
     return position_from_direction(_times(usbl.GB, t), rho_a, usbl)
 
 
+@njit_inline
+def times_product(A, x):
+    """A x for a 3 x K matrix, as a tuple (a loop: no BLAS, so no SciPy at run time)."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for k in range(x.shape[0]):
+        s0 += A[0, k] * x[k]
+        s1 += A[1, k] * x[k]
+        s2 += A[2, k] * x[k]
+    return (s0, s1, s2)
+
+
 @njit
 def _times(A, x):
-    """A x for a 3 x K matrix (a loop: no BLAS, so no SciPy at run time)."""
-    out = np.zeros(3)
-    for k in range(x.shape[0]):
-        for i in range(3):
-            out[i] += A[i, k] * x[k]
+    """``times_product`` as an array."""
+    s = times_product(A, x)
+    out = np.empty(3)
+    out[0], out[1], out[2] = s[0], s[1], s[2]
     return out
+
+
+@njit_inline
+def position_from_direction_t(d_a, rho_a, mount):
+    """Normalise the direction, scale by the range, move to the body origin (the lever arm
+    ``mount``): tuples (e, d, ρ)."""
+    n = np.sqrt(d_a[0] * d_a[0] + d_a[1] * d_a[1] + d_a[2] * d_a[2])
+    u = (d_a[0] / n, d_a[1] / n, d_a[2] / n)
+    e = (rho_a * u[0] + mount[0], rho_a * u[1] + mount[1], rho_a * u[2] + mount[2])
+    rho = np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    return e, (e[0] / rho, e[1] / rho, e[2] / rho), rho
 
 
 @njit
 def position_from_direction(d_a, rho_a, usbl):
-    """Normalise the direction, scale by the range, move to the body origin: (e, d, ρ)."""
-    d_a = d_a / norm3(d_a)
-    e = rho_a * d_a + usbl.mount
-    rho = norm3(e)
-    return e, e / rho, rho
+    """``position_from_direction_t`` on arrays: (e, d, ρ)."""
+    e, d, rho = position_from_direction_t(d_a, rho_a, usbl.mount)
+    e_out = np.empty(3)
+    d_out = np.empty(3)
+    for i in range(3):
+        e_out[i] = e[i]
+        d_out[i] = d[i]
+    return e_out, d_out, rho
