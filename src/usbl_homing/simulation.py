@@ -21,7 +21,7 @@ import numpy as np
 from ._jit import njit, njit_inline
 from . import vec3 as V
 from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
-from .homing import _guard_current, law_arrays, law_core
+from .homing import _guard_current, law_core
 from .observer import observer_rate, observer_step
 from .rotations import (cross, euler_zyx_from_rotmat, norm3, quat_to_rotmat,
                         quat_to_rotmat_into, rotate_tuple)
@@ -483,14 +483,17 @@ def all_finite(X):
     return True
 
 
-@njit
-def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_state):
+@njit_inline
+def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_state, z_out):
     """Sampled mode, one control instant: sensors, the USBL fix (or the prediction between
     fixes), the current the law uses, the law (the paper's, or a baseline of baselines.py on
     the same e_use, with its state ``law_state``), saturation; then d2 and the observer (or
     the dead-reckoning predictor) are advanced over the control period. Mutates X, link,
     metrics, law_state and the belief kept in ``aux`` (e used, fresh fix, guarded, current
-    used). Returns (tau, q, z, V2, rho)."""
+    used); the new command replaces ``tau_prev`` (once the accelerometer has read it), q
+    goes into ``q_ref`` and z into ``z_out``, so nothing is allocated for them.
+    Returns (V2, rho). Inlined into ``advance_sampled``: a LoopConfig
+    passed to a call counts references to its ~50 arrays (about 0.5 µs an instant)."""
     s = cfg.sensors
     T = cfg.control_steps * cfg.dt
     v_r, omega, R_m, accel = onboard_measurements(X, tau_prev, s, cfg.veh_plant, rng)
@@ -545,7 +548,12 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_sta
         q_t = (q_ref[0], q_ref[1], q_ref[2], q_ref[3])
         V2 = 0.0
         guarded = False
-    tau, q, z = law_arrays(tau_t, q_t, z_t)
+    tau = tau_prev  # the held command: read above (onboard_measurements), replaced here
+    for i in range(4):
+        tau[i] = tau_t[i]
+        q_ref[i] = q_t[i]
+    for i in range(8):
+        z_out[i] = z_t[i]
     keep_belief(aux, e_use, fresh, guarded, vc_t, cfg.gains)
     flags = saturate_inplace(tau, s)
     if fresh and cfg.current_mode == CURRENT_OBSERVER:
@@ -559,10 +567,10 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_sta
             metrics[M_SAT + i] += T
     if flags[0] or flags[1] or flags[2] or flags[3]:
         metrics[M_SAT_ANY] += T
-    return tau, q, z, V2, rho
+    return V2, rho
 
 
-@njit
+@njit_inline
 def ping(t, X, link, metrics, target, s, usbl, ut, rng):
     """Interrogate the transponder: a dropout, or a fix now (no latency) or a reply expected
     after the two-way travel time. (``s``: sensors; ``usbl``/``ut``: assumed and true array.)"""
@@ -583,7 +591,7 @@ def ping(t, X, link, metrics, target, s, usbl, ut, rng):
         deliver(t, X, -1.0, link, metrics, target, s, usbl, ut, rng)
 
 
-@njit
+@njit_inline
 def deliver(t, X, rho_ping, link, metrics, target, s, usbl, ut, rng):
     """A reply has arrived: make the fix and keep it for the next control instant."""
     e_fix, outlier = usbl_fix(X, rho_ping, target, s, usbl, ut, rng)
@@ -749,13 +757,10 @@ def advance_sampled(st, cfg, log, rng, step_end):
         if step % ping_steps == 0:
             ping(t, X, link, metrics, target, sensors, usbl, usbl_true, rng)
         if step % control_steps == 0:
-            tau_n, q, z, V2, rho = control_instant(t, X, q_ref, tau, link, metrics, aux, cfg,
-                                                   rng, st.law_state)
-            tau[:] = tau_n
-            q_ref[:] = q
+            V2, rho = control_instant(t, X, q_ref, tau, link, metrics, aux, cfg, rng,
+                                      st.law_state, st.z)  # tau, q_ref, z in place
             if full:
                 allocate(tau, x[7], cfg.act, tau6, fin_cmd)
-            st.z[:] = z
             aux[A_V2] = V2
             aux[A_RHO] = rho
             # the state only matters to the law at its instants: check it there
