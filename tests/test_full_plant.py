@@ -354,14 +354,23 @@ GOLDEN_COMMIT = GOLDEN.pop("_commit")
 def test_reduced_plant_is_bit_identical_to_the_golden_runs(key):
     """Runs stored from main without the full plant (commit GOLDEN_COMMIT, by
     tests/data/make_golden_reduced.py): the reduced plant's log (the columns of that time),
-    final state and metrics agree to the bit."""
+    final state and metrics agree to the bit in sampled mode. In continuous mode the fix has
+    since been computed from the 17 arrival times (G·B) instead of the 136 TDOA (equal up to
+    rounding, docs/speed.md): the same end, rows, final state and metrics to 1e-9."""
     ref = GOLDEN[key]
     name, seed = key.split("/")
-    tr = simulate(load_scenario(name), seed=int(seed))
+    sc = load_scenario(name)
+    tr = simulate(sc, seed=int(seed))
     n0 = len(ref["columns"])
     assert list(COLUMNS[:n0]) == ref["columns"]
     d = np.ascontiguousarray(tr.data[:, :n0])
     assert (tr.end, tr.status_name, d.shape[0]) == (ref["end"], ref["status"], ref["rows"])
+    if sc.mode == "continuous":
+        unhex = lambda xs: np.array([float.fromhex(x) for x in xs])  # noqa: E731
+        np.testing.assert_allclose(tr.final_state, unhex(ref["final_state"]), rtol=1e-9,
+                                   atol=1e-9)
+        np.testing.assert_allclose(tr.metrics, unhex(ref["metrics"]), rtol=1e-9, atol=1e-9)
+        return
     assert [float(v).hex() for v in tr.final_state] == ref["final_state"]
     assert [float(v).hex() for v in tr.metrics] == ref["metrics"]
     assert hashlib.sha256(d.tobytes()).hexdigest() == ref["sha256"]

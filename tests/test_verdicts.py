@@ -200,9 +200,11 @@ def test_slices_are_bit_identical_to_one_pass(monkeypatch):
 
 
 def long_run_file(tmp_path):
-    text = preset_text("paper-1").replace("[500.0, 500.0, 500.0]", "[60000.0, 0.0, 50.0]")
-    text = text.replace("t_max_s = 1500.0", "t_max_s = 40000.0")
-    assert "40000.0" in text
+    # longer than the 15 s the Ctrl-C test waits, whatever the speed (4e7 plant steps)
+    text = preset_text("paper-1").replace("[500.0, 500.0, 500.0]", "[600000.0, 0.0, 50.0]")
+    text = text.replace("t_max_s = 1500.0", "t_max_s = 400000.0")
+    text = text.replace("log_every = 10 ", "log_every = 1000 ")
+    assert "400000.0" in text and "log_every = 1000 " in text
     path = tmp_path / "long.toml"
     path.write_text(text)
     return path

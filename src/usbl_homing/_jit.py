@@ -12,3 +12,10 @@ njit = numba.njit(cache=True, nogil=True)
 # For the plant's rates only: inlined at numba's IR level into their (single) call sites, so
 # the innermost loop makes no calls and counts no references (2.3x faster RK4 step).
 njit_inline = numba.njit(cache=True, nogil=True, inline="always")
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def quotient(a, b):
+    """a / b with NumPy's semantics (x / 0 is ±inf or nan, no ZeroDivisionError), as the
+    array divisions that scalar code replaces: a diverging run ends as "diverged"."""
+    return a / b

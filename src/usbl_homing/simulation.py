@@ -18,7 +18,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import njit, njit_inline
+from ._jit import njit, njit_inline, quotient
 from . import vec3 as V
 from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
 from .homing import _guard_current, law_core
@@ -363,7 +363,7 @@ def rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate
         X[i] += dt / 6.0 * acc[i]
     n = np.sqrt(X[3] * X[3] + X[4] * X[4] + X[5] * X[5] + X[6] * X[6])
     for i in range(3, 7):
-        X[i] /= n
+        X[i] = quotient(X[i], n)
 
 
 @njit

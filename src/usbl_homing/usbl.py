@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._jit import njit, njit_inline
+from ._jit import njit, njit_inline, quotient
 from .rotations import norm3
 from .vehicle import ParameterError
 
@@ -211,7 +211,7 @@ def times_into(e_a, usbl, t):
     array's measurement model, into ``t`` (N): no allocation."""
     if usbl.model == PLANE_WAVE:
         n = np.sqrt(e_a[0] * e_a[0] + e_a[1] * e_a[1] + e_a[2] * e_a[2])
-        d = (e_a[0] / n, e_a[1] / n, e_a[2] / n)
+        d = (quotient(e_a[0], n), quotient(e_a[1], n), quotient(e_a[2], n))
         for i in range(t.shape[0]):
             t[i] = plane_wave_time(d, i, usbl)
     else:
@@ -295,10 +295,10 @@ def position_from_direction_t(d_a, rho_a, mount):
     """Normalise the direction, scale by the range, move to the body origin (the lever arm
     ``mount``): tuples (e, d, ρ)."""
     n = np.sqrt(d_a[0] * d_a[0] + d_a[1] * d_a[1] + d_a[2] * d_a[2])
-    u = (d_a[0] / n, d_a[1] / n, d_a[2] / n)
+    u = (quotient(d_a[0], n), quotient(d_a[1], n), quotient(d_a[2], n))
     e = (rho_a * u[0] + mount[0], rho_a * u[1] + mount[1], rho_a * u[2] + mount[2])
     rho = np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-    return e, (e[0] / rho, e[1] / rho, e[2] / rho), rho
+    return e, (quotient(e[0], rho), quotient(e[1], rho), quotient(e[2], rho)), rho
 
 
 @njit
