@@ -21,7 +21,7 @@ import numpy as np
 from ._jit import njit, njit_inline, quotient
 from . import vec3 as V
 from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
-from .homing import _guard_current, law_core
+from .homing import _guard_current, law_arrays, law_core
 from .observer import observer_rate, observer_step
 from .rotations import (cross, euler_zyx_from_rotmat, norm3, quat_to_rotmat,
                         quat_to_rotmat_into, rotate_tuple)
@@ -317,6 +317,16 @@ def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rat
         for i in range(16, N_STATE):
             out[i] = 0.0
     return tau, q, z, V2, rho, e, guarded, v_c
+
+
+@njit
+def evaluate(t, X, q_ref, cfg):
+    """``evaluate_into`` with new arrays: (Ẋ, tau, q, z, V2, rho, e, guarded, v_c)."""
+    w = continuous_work(cfg.usbl.receivers.shape[0])
+    tau, q, z, V2, rho, e, guarded, v_c = evaluate_into(t, X, q_ref, cfg, w.k1, w.R, w.times,
+                                                        w.full)
+    tau_a, q_a, z_a = law_arrays(tau, q, z)
+    return w.k1, tau_a, q_a, z_a, V2, rho, V.arr(e), guarded, V.arr(v_c)
 
 
 @njit
