@@ -268,3 +268,27 @@ def test_direction_matrix_is_minus_VS_pseudo_inverse(name, sound_speed):
     rng = np.random.default_rng(38)
     for d in random_unit_vectors(rng):
         np.testing.assert_allclose(G @ (-H @ d / sound_speed), d, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("model", ["plane-wave", "spherical"])
+def test_fix_from_arrival_times_equals_the_136_pair_estimator(model):
+    """The continuous loop's fix from the 17 times of arrival, (G B) t, against eq. (4) on
+    the 136 TDOA pairs, Δ = B t: the same fix up to rounding, over random geometries with a
+    lever arm; and nothing but the scratch times is written."""
+    from usbl_homing.usbl import fix_from_geometry
+    rng = np.random.default_rng(31)
+    arr = ReceiverArray(hemisphere17(0.25), np.array([1.2, 0.05, -0.1]), V_S, model).arrays()
+    times = np.empty(17)
+    for _ in range(N_CASES):
+        e_body = rng.normal(size=3) * rng.uniform(5.0, 800.0)
+        delta, rho_a = measure(e_body, arr)
+        e_ref, d_ref, rho_ref = estimate_position(delta, rho_a, arr)
+        e, d, rho = fix_from_geometry(e_body, arr, times)
+        # spherical times (about ρ/V_S each) cancel in (G B) t as in t_i - t_j: rounding
+        # of eps ρ / (V_S |Δ|) relative, about 1e-11 at 800 m for this 0.25 m array
+        tol = 1e-12 if model == "plane-wave" else 1e-9
+        np.testing.assert_allclose(e, e_ref, rtol=tol, atol=tol * rho_ref)
+        np.testing.assert_allclose(d, d_ref, atol=tol)
+        assert rho == pytest.approx(rho_ref, rel=1e-12)
+        if model == "plane-wave":  # noise-free plane waves: the estimator is exact (eq. 4)
+            np.testing.assert_allclose(e, e_body, rtol=1e-9, atol=1e-9 * rho_ref)
