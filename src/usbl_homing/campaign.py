@@ -485,23 +485,6 @@ def row_columns(sc):
     return ["run", *flatten(template_summary(), drawn)]
 
 
-def _check_campaign_dir(out):
-    from .output import OutputError
-
-    if str(out).strip() == "":
-        raise OutputError("--out: must name a directory, got an empty path")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"--out: {out} exists and is not a directory")
-    if out.is_dir():
-        foreign = sorted(p.name for p in out.iterdir()
-                         if p.name not in CAMPAIGN_FILES and not p.name.endswith(".png"))
-        if foreign:
-            raise OutputError(f"--out: {out} holds files that are not a campaign's "
-                              f"({', '.join(foreign[:3])}): choose a new or empty directory")
-    return out
-
-
 class _Table:
     """campaign.csv opened for appending: one flushed line per finished run."""
 
@@ -533,9 +516,9 @@ def _open_table(out_dir, settings, sc, resume, log_period):
     the settings match and read the rows already there (a line cut by a kill is dropped)."""
     import shutil
 
-    from .output import OutputError, read_csv_table, write_json
+    from .output import OutputError, check_out_dir, read_csv_table, write_json
 
-    out = _check_campaign_dir(out_dir)
+    out = check_out_dir(out_dir, known=CAMPAIGN_FILES, what="a campaign's files")
     table = out / "campaign.csv"
     columns = row_columns(sc)
     if resume:

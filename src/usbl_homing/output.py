@@ -48,10 +48,10 @@ def read_run(path):
     return read_csv(path)
 
 
-def check_out_dir(out_dir, known=RUN_FILES, option="--out"):
-    """Refuse an output directory that cannot take a run's files: an empty path, a file, or
-    a directory holding anything but the files of an earlier run (``known``), which writing
-    would replace. Returns the Path."""
+def check_out_dir(out_dir, known=RUN_FILES, option="--out", what="a run's outputs"):
+    """Refuse an output directory that cannot take a run's (or campaign's) files: an empty
+    path, a file, or a directory holding anything but the files of an earlier one
+    (``known``, and figures), which writing would replace. Returns the Path."""
     if out_dir is None or str(out_dir).strip() == "":
         raise OutputError(f"{option}: must name a directory, got an empty path")
     out = Path(out_dir)
@@ -61,7 +61,7 @@ def check_out_dir(out_dir, known=RUN_FILES, option="--out"):
         foreign = sorted(p.name for p in out.iterdir()
                          if p.name not in known and not p.name.endswith(".png"))
         if foreign:
-            raise OutputError(f"{option}: {out} holds files that are not a run's outputs "
+            raise OutputError(f"{option}: {out} holds files that are not {what} "
                               f"({', '.join(foreign[:3])}); writing there would replace them: "
                               "choose a new or empty directory")
     return out
