@@ -212,3 +212,19 @@ def test_interrupt_keeps_finished_runs_starts_no_further_law_and_resume_complete
     for law in LAWS:
         assert [comparable(r) for r in done.campaigns[law].rows] == [
             comparable(r) for r in small.campaigns[law].rows]
+
+
+def test_compare_writes_a_self_contained_report(tmp_path):
+    """report.html of a comparison: every law's row and the paired tests, no external URL."""
+    import re
+    from usbl_homing.compare import run_compare, write_compare
+    import tomllib
+    from usbl_homing.scenario import preset_text
+    data = tomllib.loads(preset_text("monte-carlo"))
+    data["simulation"]["t_max_s"] = 60.0
+    res = run_compare(data, ["batista2009", "pure-pursuit"], runs=3, seed=1, progress=False)
+    write_compare(tmp_path, res, plots=True)
+    page = (tmp_path / "report.html").read_text()
+    assert "batista2009" in page and "pure-pursuit" in page and "mcnemar.p_value" in page
+    assert not re.search(r"(src|href)=[\"']https?://", page)
+    assert "data:image/png;base64," in page

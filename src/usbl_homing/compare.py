@@ -181,13 +181,43 @@ def write_compare(out_dir, result, plots=True):
     write_csv_table(out / "compare.csv", result.rows)
     summary = result.summary()
     write_json(out / "compare.json", summary)
+    figures = {}
     if plots and result.rows:
         fig = compare_figure(result, summary)
         fig.savefig(out / "compare.png", dpi=110)
         import matplotlib.pyplot as plt
 
         plt.close(fig)
+        figures["compare"] = out / "compare.png"
+    write_compare_report(out, result, summary, figures)
     return summary
+
+
+def write_compare_report(out, result, summary, figures):
+    """report.html: the settings, one row per law (arrivals with their Wilson interval,
+    status counts, medians), the paired tests, the figure and the sortable runs."""
+    from .report import write_report
+
+    per_law = []
+    for law, agg in summary["per_law"].items():
+        lo, hi = agg["success_rate_ci95"]
+        med = {k: (agg[k] or {}).get("p50") for k in ("time_to_reach_s", "miss_m",
+                                                      "path_length_m", "saturation_time_s")}
+        per_law.append({"law": law, "runs": agg["runs_done"], "arrived": agg["arrived"],
+                        "arrival rate": agg["success_rate"], "95 % CI low": lo,
+                        "95 % CI high": hi, **{f"{k} (count)": v for k, v in
+                                                agg["status_counts"].items() if v},
+                        **{f"median {k}": v for k, v in med.items()}})
+    paired = [{"law": law, **{f"{k}.{sub}" if isinstance(v, dict) else k: x
+                              for k, v in stats.items()
+                              for sub, x in (v.items() if isinstance(v, dict) else [(k, v)])}}
+              for law, stats in summary["paired_vs_reference"].items()]
+    settings = {"comparison": {"laws": ", ".join(result.laws), "runs per law":
+                               summary["runs"], "seed": summary["seed"],
+                               "reference": summary["reference"]}}
+    write_report(out, f"{summary['scenario']}: comparison of laws", settings,
+                 {"Per law (arrivals judged on the true range)": per_law,
+                  f"Paired against {summary['reference']}": paired}, figures, result.rows)
 
 
 def _fmt(x, spec):
