@@ -23,7 +23,7 @@ from . import vec3 as V
 from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
 from .homing import _guard_current, law_arrays, law_core
 from .observer import observer_rate, observer_step
-from .rotations import (cross, euler_zyx_from_rotmat, norm3, quat_to_rotmat,
+from .rotations import (euler_zyx_from_rotmat, norm3, quat_to_rotmat,
                         quat_to_rotmat_into, rotate_tuple)
 from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED,
                       M_PATH, M_PEAK, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
@@ -509,24 +509,26 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_sta
     s = cfg.sensors
     T = cfg.control_steps * cfg.dt
     v_r, omega, R_m, accel = onboard_measurements(X, tau_prev, s, cfg.veh_plant, rng)
+    # 3-vectors as tuples from here (no allocation; the same arithmetic as on arrays)
     if cfg.current_mode == CURRENT_OBSERVER:
-        v_c = X[19:22].copy()
+        v_c = (X[19], X[20], X[21])
     else:
-        v_c = V.arr(current_for_law(t, X, R_m, V.tup(omega), (0.0, 0.0, 0.0), cfg.current_mode,
-                                    cfg.estimate_rate, cfg.current_table)[0])
+        v_c = current_for_law(t, X, R_m, V.tup(omega), (0.0, 0.0, 0.0), cfg.current_mode,
+                              cfg.estimate_rate, cfg.current_table)[0]
 
     # The fix delivered since the last instant, brought forward to now (age t - t_fix).
     fresh = False
-    e_use = X[16:19].copy()
+    e_use = (X[16], X[17], X[18])
     if link[4] > 0.5:
         link[4] = 0.0
         metrics[M_RECEIVED] += 1
-        e_fix = link[6:9].copy()
+        e_fix = (link[6], link[7], link[8])
         age = t - link[5]
-        if age > 0.0:
-            e_fix = e_fix + age * (-v_r - v_c - cross(omega, e_fix))
+        if age > 0.0:  # ė = -v_r - v_c - S(ω)e over the age
+            e_fix = V.add(e_fix, V.scale(age, V.sub(V.sub(V.neg(V.tup(v_r)), v_c),
+                                                    V.cross(V.tup(omega), e_fix))))
         accept = True
-        if s.gate and not gate_accepts(e_fix, X[16:19], s, cfg.usbl.sound_speed):
+        if s.gate and not gate_accepts(V.arr(e_fix), X[16:19], s, cfg.usbl.sound_speed):
             link[10] += 1
             accept = link[10] > s.gate_max_rejections  # re-acquire after a run of rejections
         if accept:
@@ -543,7 +545,7 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_sta
     rho = norm3(e_use)
     d = (e_use[0] / rho, e_use[1] / rho, e_use[2] / rho)
     # The observer's innovation this instant (zero without a fresh fix: no measurement).
-    e_obs = e_use if fresh else X[16:19]
+    e_obs = e_use if fresh else (X[16], X[17], X[18])
     vc_t, c_rate, c_accel, guard = current_for_law(t, X, R_m, V.tup(omega), e_obs,
                                                     cfg.current_mode, cfg.estimate_rate,
                                                     cfg.current_table)
