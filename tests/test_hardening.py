@@ -335,3 +335,59 @@ def test_npz_log_is_the_csv_log_exactly(tmp_path):
     assert list(a) == list(b)
     for k in a:
         assert np.array_equal(a[k], b[k]), k
+
+
+def test_a_scheduler_that_never_answers_is_a_clear_error_after_a_timeout(tmp_path):
+    pytest.importorskip("distributed")
+    import socket
+    import threading
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(8)
+    port = srv.getsockname()[1]
+    held = []
+    stop = threading.Event()
+
+    def accept_and_stay_silent():
+        srv.settimeout(0.2)
+        while not stop.is_set():
+            try:
+                held.append(srv.accept()[0])
+            except OSError:
+                pass
+
+    th = threading.Thread(target=accept_and_stay_silent, daemon=True)
+    th.start()
+    try:
+        t = time.time()
+        with pytest.raises(ScenarioError, match=r"--scheduler: cannot reach .* within 2 s"):
+            run_campaign(short(), 4, seed=1, scheduler=f"tcp://127.0.0.1:{port}",
+                         progress=False, out_dir=tmp_path / "c", timeout_s=2.0)
+        assert time.time() - t < 60
+    finally:
+        stop.set()
+        th.join()
+        for c in held:
+            c.close()
+        srv.close()
+
+
+def test_a_chunk_lost_on_the_cluster_stops_the_campaign_with_its_rows(tmp_path, monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    import usbl_homing.campaign as campaign
+    original = campaign.run_chunk
+
+    def flaky(source, items, keep, log_period):
+        if any(k == 5 for k, _ in items):
+            raise RuntimeError("worker lost")  # every retry fails too
+        return original(source, items, keep, log_period)
+
+    monkeypatch.setattr(campaign, "run_chunk", flaky)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        with pytest.raises(campaign.CampaignStopped, match="finished rows are kept"):
+            run_campaign(short(60.0), 8, seed=1, client=client, chunk_size=1, progress=False,
+                         out_dir=tmp_path / "c")
+    kept = read_csv_table(tmp_path / "c" / "campaign.csv")
+    assert kept and 5 not in {r["run"] for r in kept}

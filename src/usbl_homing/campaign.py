@@ -421,6 +421,28 @@ def _local(sc, index, seed, keep, log_period, abort=None):
     return row, pos, (traj.data if traj is not None else None)
 
 
+def _connect(Client, scheduler, timeout_s):
+    """A Client for ``scheduler``, or a clear error after ``timeout_s``. Dask's own timeout
+    does not cover a server that accepts the connection and never answers, so the
+    connection is made in a daemon thread and abandoned when it overruns."""
+    box = {}
+
+    def connect():
+        try:
+            box["client"] = Client(scheduler, timeout=f"{timeout_s}s")
+        except Exception as exc:  # noqa: BLE001 - reported below
+            box["error"] = exc
+
+    th = threading.Thread(target=connect, daemon=True)
+    th.start()
+    th.join(timeout_s + 1.0)
+    if "client" in box:
+        return box["client"]
+    why = box.get("error", "no answer")
+    raise ScenarioError(f"--scheduler: cannot reach {scheduler} within {timeout_s:g} s: "
+                        f"{why}")
+
+
 class CampaignStopped(RuntimeError):
     """The campaign could not go on (e.g. lost Dask workers); its finished rows are kept."""
 
@@ -435,11 +457,7 @@ def _run_dask(source, items, keep, log_period, chunk_size, scheduler, client, ta
     own = client is None
     if own:
         parse_scheduler(scheduler)
-        try:
-            client = Client(scheduler, timeout=f"{timeout_s}s")
-        except (OSError, TimeoutError) as exc:
-            raise ScenarioError(f"--scheduler: cannot reach {scheduler} within "
-                                f"{timeout_s:g} s: {exc}") from None
+        client = _connect(Client, scheduler, timeout_s)
     try:
         n_workers = max(1, sum(w.get("nthreads", 1) for w in
                                client.scheduler_info().get("workers", {}).values()))
