@@ -49,7 +49,7 @@ print(time.perf_counter() - t)
 """
 
 LOG = r"""
-import json, resource, sys, time, dataclasses, tempfile
+import json, sys, time, dataclasses, tempfile, tracemalloc
 from pathlib import Path
 from usbl_homing.scenario import load_scenario
 from usbl_homing.runner import simulate
@@ -58,7 +58,7 @@ sc = load_scenario("paper-3")
 sc = dataclasses.replace(sc, log_every=1, t_max=10000.0,
                          target_ned=sc.target_ned * 20)  # 1e6 plant steps, no arrival
 simulate(dataclasses.replace(sc, t_max=1.0))
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+tracemalloc.start()  # numpy reports its buffers to tracemalloc: the peak of what was allocated
 traj = simulate(sc)
 log_bytes = traj.data.nbytes
 out = {"rows": traj.data.shape[0], "log_mb": log_bytes / 1e6}
@@ -66,8 +66,7 @@ with tempfile.TemporaryDirectory() as d:
     t = time.perf_counter(); write_npz(Path(d) / "run.npz", traj); out["npz_s"] = time.perf_counter() - t
     if sys.argv[1] == "csv":
         t = time.perf_counter(); write_csv(Path(d) / "run.csv", traj); out["csv_s"] = time.perf_counter() - t
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-out["peak_over_log"] = (peak - base) / log_bytes
+out["peak_over_log"] = tracemalloc.get_traced_memory()[1] / log_bytes
 print(json.dumps(out))
 """
 
