@@ -2,7 +2,6 @@
 line: each case is either refused with one line naming a field (exit 2), or runs with finite
 outputs and one of the documented statuses. A fixed example budget keeps CI's time bounded."""
 
-import dataclasses
 import json
 import math
 import tomllib
@@ -14,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from usbl_homing.cli import main
-from usbl_homing.runner import STATUSES, simulate
+from usbl_homing.runner import STATUSES
 from usbl_homing.scenario import FIELDS, ScenarioError, load_scenario, preset_text, scenario_presets
 
 PRESETS = scenario_presets()

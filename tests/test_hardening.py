@@ -3,19 +3,17 @@ refusals of hostile input, atomic run outputs, and campaigns that keep their wor
 kills, signals, resumes and runs that cannot be set up."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
 import tomllib
-import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from usbl_homing.campaign import run_campaign, run_seed, write_campaign
+from usbl_homing.campaign import run_campaign, run_seed
 from usbl_homing.cli import main
 from usbl_homing.output import read_csv_table
 from usbl_homing.scenario import (FIELD, FIELDS, ScenarioError, load_scenario, preset_text,

@@ -4,7 +4,6 @@ load-time checks that keep a verdict meaningful (integration step, degenerate st
 
 import dataclasses
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -20,7 +19,6 @@ from usbl_homing.checks import RK4_LIMIT, GeometryWarning, StepWarning, steady_v
 from usbl_homing.cli import main
 from usbl_homing.runner import EXIT_CODES, simulate
 from usbl_homing.scenario import Gains, ScenarioError, load_scenario, preset_text
-from usbl_homing.vehicle import Vehicle
 
 
 def source(name="paper-1", **edits):

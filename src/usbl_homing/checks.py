@@ -38,8 +38,6 @@ def error_system_rates(gains):
 
 def fastest_rates(sc):
     """(name of the field, rate in 1/s, which step it limits) of the loop's fast modes."""
-    from .vehicle import Vehicle  # noqa: F401 (documentation of the parameters used)
-
     k1, kz = error_system_rates(sc.gains)
     rates = [("controller.k1", k1, "law"), ("controller.K2 and K3 (Appendix E)", kz, "law")]
     if sc.current_mode == "observer":
@@ -88,8 +86,6 @@ def check_steps(sc):
 
 def check_geometry(sc):
     """Degenerate starts and stop radii are refused; a near-coplanar array is warned."""
-    from .scenario import ScenarioError
-
     start = float(np.linalg.norm(np.asarray(sc.target_ned) - np.asarray(sc.position0_ned)))
     drawn_start = any(k in sc.random for k in ("initial_position_ned_m", "target_position_ned_m",
                                                "start_range_m"))

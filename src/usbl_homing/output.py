@@ -27,7 +27,6 @@ def read_csv(path):
 
 RUN_FILES = ("run.csv", "run.npz", "summary.json", "trajectory.png", "states.png",
              "observer.png")
-LOG_FORMATS = ("csv", "npz")
 
 
 def write_npz(path, traj):

@@ -665,24 +665,6 @@ class Realism:
     uncertainty: float = 0.0  # ± fraction, uniform
     fixed_factors: dict = None  # name -> factors, when the perturbation is given
 
-    @property
-    def needs_sampled(self):
-        return [name for name, on in (
-            ("sensors.dvl_sigma_mps", self.dvl_sigma > 0),
-            ("sensors.roll_pitch_sigma_deg", self.roll_pitch_sigma > 0),
-            ("sensors.yaw_sigma_deg", self.yaw_sigma > 0),
-            ("sensors.gyro_sigma_degps", self.gyro_sigma > 0),
-            ("sensors.accelerometer", self.use_accel),
-            ("usbl.range_time_sigma_s", self.range_time_sigma > 0),
-            ("usbl.toa_sigma_s", self.toa_sigma > 0),
-            ("usbl.ping_period_s", self.ping_period is not None),
-            ("usbl.acoustic_latency", self.latency),
-            ("usbl.dropout_probability", self.dropout_probability > 0),
-            ("usbl.dropout_per_km", self.dropout_per_km > 0),
-            ("usbl.outlier_probability", self.outlier_probability > 0),
-            ("usbl.gate", self.gate != "none"),
-        ) if on]
-
 
 def _read_realism(top, control_period):
     se = top.sub("sensors")

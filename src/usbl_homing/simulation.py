@@ -31,7 +31,7 @@ from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIE
                       predict_step, saturate_inplace, true_position_body, usbl_fix)
 from .usbl import fix_from_geometry
 from .vehicle import N_PLANT, plant_derivative_into, plant_rates
-from .plant_full import (ACT_FINS, LOG_COLUMNS, N_ACT, N_FINS, N_LOG, N_SCRATCH, PLANT_FULL,
+from .plant_full import (ACT_FINS, LOG_COLUMNS, N_ACT, N_FINS, N_SCRATCH, PLANT_FULL,
                          allocate, applied_for_log, full_rates, move_fins, rk4_full_inplace)
 
 CONTINUOUS = 0
