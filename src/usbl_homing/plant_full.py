@@ -25,7 +25,7 @@ from importlib import resources
 import numpy as np
 
 from ._jit import njit, njit_inline
-from .vehicle import N_PLANT, ParameterError
+from .vehicle import N_PLANT, ParameterError, kinematics_into
 
 PLANT_REDUCED = 0
 PLANT_FULL = 1
@@ -572,25 +572,9 @@ def _coriolis_sub(Mx, nu, f):
 def full_rates(x, tau6, fins, eps_on, fa, current_ned, out, s):
     """ẋ of the full plant into ``out`` (13); ``s`` is scratch (N_SCRATCH floats). Kinematics
     as in vehicle.plant_rates (ṗ = R v_r + v_c, q̇ = ½ q ⊗ [0, ω])."""
-    qw, qx, qy, qz = x[3], x[4], x[5], x[6]
-    R00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    R01 = 2.0 * (qx * qy - qw * qz)
-    R02 = 2.0 * (qx * qz + qw * qy)
-    R10 = 2.0 * (qx * qy + qw * qz)
-    R11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    R12 = 2.0 * (qy * qz - qw * qx)
-    R20 = 2.0 * (qx * qz - qw * qy)
-    R21 = 2.0 * (qy * qz + qw * qx)
-    R22 = 1.0 - 2.0 * (qx * qx + qy * qy)
     u, v, w = x[7], x[8], x[9]
-    p, q, r = x[10], x[11], x[12]
-    out[0] = R00 * u + R01 * v + R02 * w + current_ned[0]
-    out[1] = R10 * u + R11 * v + R12 * w + current_ned[1]
-    out[2] = R20 * u + R21 * v + R22 * w + current_ned[2]
-    out[3] = 0.5 * (-qx * p - qy * q - qz * r)
-    out[4] = 0.5 * (qw * p + qy * r - qz * q)
-    out[5] = 0.5 * (qw * q - qx * r + qz * p)
-    out[6] = 0.5 * (qw * r + qx * q - qy * p)
+    q, r = x[11], x[12]
+    R20, R21, R22 = kinematics_into(x, current_ned, out)
     e = s[0:13]  # [ν, |ν|, 1]
     f = s[13:19]
     _fill_e(x, e)

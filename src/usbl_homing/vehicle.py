@@ -195,12 +195,10 @@ def angular_acceleration(R, v_r, omega, tau_pqr, veh):
 
 
 @njit_inline
-def plant_rates(x, tau, M, a, J, b, lin, quad, r_B, W, B, current_ned, out):
-    """ẋ of the plant into ``out`` (13), without allocating: ṗ = R v_r + v_c (eq. 1 with
-    v = v_r + Rᵀv_c), q̇ = ½ q ⊗ [0, ω], and the dynamics (2)/(17) written out in scalars
-    (the hot loop's version of ``linear_acceleration`` / ``angular_acceleration``; a test
-    checks that they agree). ``tau = [τ_u, τ_p, τ_q, τ_r]``; ``a``, ``b``: M⁻¹, J⁻¹.
-    Inlined into its callers (see ``_jit.njit_inline``)."""
+def kinematics_into(x, current_ned, out):
+    """ṗ = R v_r + v_c (eq. 1 with v = v_r + Rᵀv_c) and q̇ = ½ q ⊗ [0, ω] into out[0:7], from
+    the plant state x; returns Rᵀ e3 = (R20, R21, R22), the NED down axis in the body, for
+    the restoring terms. Shared by every plant model; inlined into them."""
     qw, qx, qy, qz = x[3], x[4], x[5], x[6]
     u, v, w = x[7], x[8], x[9]
     p, q, r = x[10], x[11], x[12]
@@ -221,6 +219,19 @@ def plant_rates(x, tau, M, a, J, b, lin, quad, r_B, W, B, current_ned, out):
     out[4] = 0.5 * (qw * p + qy * r - qz * q)
     out[5] = 0.5 * (qw * q - qx * r + qz * p)
     out[6] = 0.5 * (qw * r + qx * q - qy * p)
+    return R20, R21, R22
+
+
+@njit_inline
+def plant_rates(x, tau, M, a, J, b, lin, quad, r_B, W, B, current_ned, out):
+    """ẋ of the plant into ``out`` (13), without allocating: ṗ = R v_r + v_c (eq. 1 with
+    v = v_r + Rᵀv_c), q̇ = ½ q ⊗ [0, ω], and the dynamics (2)/(17) written out in scalars
+    (the hot loop's version of ``linear_acceleration`` / ``angular_acceleration``; a test
+    checks that they agree). ``tau = [τ_u, τ_p, τ_q, τ_r]``; ``a``, ``b``: M⁻¹, J⁻¹.
+    Inlined into its callers (see ``_jit.njit_inline``)."""
+    u, v, w = x[7], x[8], x[9]
+    p, q, r = x[10], x[11], x[12]
+    R20, R21, R22 = kinematics_into(x, current_ned, out)
     Mu = M[0, 0] * u + M[0, 1] * v + M[0, 2] * w
     Mv = M[1, 0] * u + M[1, 1] * v + M[1, 2] * w
     Mw = M[2, 0] * u + M[2, 1] * v + M[2, 2] * w
