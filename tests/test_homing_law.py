@@ -6,14 +6,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from conftest import variant
+from conftest import user_loop, variant
 from usbl_homing.controller import HomingController, Measurement
 from usbl_homing.homing import (frame_E, guard_current, homing_law, reference_velocity,
                                 reference_velocity_frame_E)
 from usbl_homing.rotations import quat_to_rotmat
 from usbl_homing.runner import initial_state, loop_config, simulate
 from usbl_homing.scenario import load_scenario
-from usbl_homing.simulation import law_current, rk4_closed_loop, rk4_plant, sense
+from usbl_homing.simulation import law_current, rk4_closed_loop, sense
 from usbl_homing.usbl import measure
 
 
@@ -130,27 +130,6 @@ def test_estimate_guard_keeps_output_finite(rng):
     v_c = np.array([0.5, 0.2, 0.0])
     used, _, guarded = guard_current(v_c, np.zeros(3), Vd, lim)
     assert not guarded and np.array_equal(used, v_c)
-
-
-def user_loop(sc, n_control, fix_every):
-    """A user's own loop at 10 Hz: the plant by RK4 (10 steps of 0.01 s a period), noise-free
-    USBL fixes every ``fix_every`` periods (none in between), HomingController.step.
-    Returns the commands and the final plant state."""
-    cfg = loop_config(sc)
-    ctl = HomingController.from_scenario(sc)
-    x = initial_state(sc, cfg)[0:13].copy()
-    vc = cfg.current_table[0, 1:4]
-    taus = []
-    for k in range(n_control):
-        fix = (None, None)
-        if k % fix_every == 0:
-            R = quat_to_rotmat(x[3:7])
-            fix = measure(R.T @ (sc.target_ned - x[0:3]), cfg.usbl)
-        cmd = ctl.step(Measurement(fix[0], fix[1], x[7:10], x[10:13], x[3:7], vc), 0.1)
-        taus.append(cmd.tau)
-        for _ in range(10):
-            x = rk4_plant(x, cmd.tau, sc.dt, cfg.veh_plant, vc)
-    return np.array(taus), x
 
 
 def test_step_api_reproduces_the_sampled_simulator():

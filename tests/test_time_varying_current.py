@@ -10,6 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 
+from conftest import user_loop
 from test_known_current import Z_NAMES, appendix_e_rhs, deviation_from_appendix_e
 from usbl_homing.runner import loop_config, simulate
 from usbl_homing.scenario import ScenarioError, load_scenario, preset_text
@@ -190,32 +191,6 @@ def test_observer_rate_brings_the_noise_free_loop_closer_to_appendix_e():
         errs[rate] = deviation_from_appendix_e(simulate(sc), sc.gains)
     assert errs["observer"] < 0.2 * errs["certainty-equivalence"], errs
     assert 1e-3 < errs["observer"] < 2e-2 and 0.05 < errs["certainty-equivalence"] < 0.2
-
-
-def user_loop(sc, n_control, fix_every):
-    """A user's own loop at the scenario's control period: the plant by RK4 between
-    instants, noise-free USBL fixes every ``fix_every`` instants, HomingController.step."""
-    from usbl_homing.controller import HomingController, Measurement
-    from usbl_homing.rotations import quat_to_rotmat
-    from usbl_homing.runner import initial_state
-    from usbl_homing.simulation import rk4_plant
-    from usbl_homing.usbl import measure
-    cfg = loop_config(sc)
-    ctl = HomingController.from_scenario(sc)
-    x = initial_state(sc, cfg)[0:13].copy()
-    vc = cfg.current_table[0, 1:4]
-    taus = []
-    for k in range(n_control):
-        fix = (None, None)
-        if k % fix_every == 0:
-            R = quat_to_rotmat(x[3:7])
-            fix = measure(R.T @ (sc.target_ned - x[0:3]), cfg.usbl)
-        cmd = ctl.step(Measurement(fix[0], fix[1], x[7:10], x[10:13], x[3:7], vc),
-                       sc.control_period)
-        taus.append(cmd.tau)
-        for _ in range(sc.control_steps):
-            x = rk4_plant(x, cmd.tau, sc.dt, cfg.veh_plant, vc)
-    return np.array(taus), x
 
 
 @pytest.mark.parametrize("rate", ["certainty-equivalence", "observer"])
