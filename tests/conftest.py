@@ -38,9 +38,11 @@ def rng():
     return np.random.default_rng(20261212)
 
 
-def user_loop(sc, n_control, fix_every):
+def user_loop(sc, n_control, fix_every, on_sample=None):
     """A user's own loop at the scenario's control period: the plant by RK4 between
-    instants, noise-free USBL fixes every ``fix_every`` instants, HomingController.step."""
+    instants, noise-free USBL fixes every ``fix_every`` instants, HomingController.step.
+    ``on_sample(e_true or None, tdoa, range, x)`` sees what each instant measured.
+    Returns the commands and the final plant state."""
     from usbl_homing.controller import HomingController, Measurement
     from usbl_homing.rotations import quat_to_rotmat
     from usbl_homing.runner import initial_state, loop_config
@@ -52,10 +54,12 @@ def user_loop(sc, n_control, fix_every):
     vc = cfg.current_table[0, 1:4]
     taus = []
     for k in range(n_control):
-        fix = (None, None)
+        fix, e = (None, None), None
         if k % fix_every == 0:
-            R = quat_to_rotmat(x[3:7])
-            fix = measure(R.T @ (sc.target_ned - x[0:3]), cfg.usbl)
+            e = quat_to_rotmat(x[3:7]).T @ (sc.target_ned - x[0:3])
+            fix = measure(e, cfg.usbl)
+        if on_sample is not None:
+            on_sample(e, fix[0], fix[1], x.copy())
         cmd = ctl.step(Measurement(fix[0], fix[1], x[7:10], x[10:13], x[3:7], vc),
                        sc.control_period)
         taus.append(cmd.tau)

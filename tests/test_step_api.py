@@ -11,12 +11,11 @@ import pytest
 from usbl_homing.controller import (HomingController, Measurement,
                                     direction_from_bearing_elevation)
 from usbl_homing.rotations import quat_to_rotmat
-from usbl_homing.runner import initial_state, loop_config, simulate
+from usbl_homing.runner import loop_config, simulate
 from usbl_homing.scenario import load_scenario
-from usbl_homing.simulation import rk4_plant
-from usbl_homing.usbl import ReceiverArray, estimate_position, measure
+from usbl_homing.usbl import ReceiverArray, estimate_position
 
-from conftest import variant
+from conftest import user_loop, variant
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -31,23 +30,14 @@ def load_example(name):
 own_loop = load_example("own_loop")
 
 
-def samples(sc, n, fix_every=1, period=0.1):
-    """The sensors' view of a short closed loop (plant RK4, the controller's commands held):
-    a list of (true e, TDOA, range, v_r, ω, q, current) per control instant, one fix every
-    ``fix_every`` instants (None in between)."""
-    cfg = loop_config(sc)
-    ctl = HomingController.from_scenario(sc)
-    x = initial_state(sc, cfg)[0:13].copy()
-    vc = cfg.current_table[0, 1:4]
+def samples(sc, n, fix_every=1):
+    """The sensors' view of a short closed loop (conftest.user_loop at the scenario's control
+    period): a list of (true e, TDOA, range, v_r, ω, q, current) per control instant, one fix
+    every ``fix_every`` instants (None in between)."""
+    vc = loop_config(sc).current_table[0, 1:4]
     out = []
-    for k in range(n):
-        e = quat_to_rotmat(x[3:7]).T @ (sc.target_ned - x[0:3])
-        delta, rho_a = measure(e, cfg.usbl) if k % fix_every == 0 else (None, None)
-        out.append((e if delta is not None else None, delta, rho_a, x[7:10].copy(),
-                    x[10:13].copy(), x[3:7].copy(), vc.copy()))
-        cmd = ctl.step(Measurement(delta, rho_a, x[7:10], x[10:13], x[3:7], vc), period)
-        for _ in range(int(round(period / sc.dt))):
-            x = rk4_plant(x, cmd.tau, sc.dt, cfg.veh_plant, vc)
+    user_loop(sc, n, fix_every, on_sample=lambda e, delta, rho_a, x: out.append(
+        (e, delta, rho_a, x[7:10], x[10:13], x[3:7], vc.copy())))
     return out
 
 

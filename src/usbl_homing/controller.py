@@ -38,24 +38,20 @@ def _vector(name, value, n):
     return a
 
 
+def _finite(name, value, positive=False):
+    """``value`` as a finite float (and > 0 with ``positive``), or a ValueError naming it."""
+    what = "a finite number > 0" if positive else "a finite number"
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(name, f"must be {what}, got {value!r}") from None
+    if not np.isfinite(x) or (positive and not x > 0.0):
+        raise ParameterError(name, f"must be {what}, got {x}")
+    return x
+
+
 def _positive(name, value):
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(name, f"must be a finite number > 0, got {value!r}") from None
-    if not (np.isfinite(x) and x > 0.0):
-        raise ParameterError(name, f"must be a finite number > 0, got {x}")
-    return x
-
-
-def _finite(name, value):
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(name, f"must be a finite number, got {value!r}") from None
-    if not np.isfinite(x):
-        raise ParameterError(name, f"must be a finite number, got {x}")
-    return x
+    return _finite(name, value, positive=True)
 
 
 def direction_from_bearing_elevation(bearing_rad, elevation_rad):
