@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runner import simulate
+from .runner import StopOnSignals, simulate
 from .scenario import ScenarioError, load_scenario
 
 SAMPLE_PERIOD_S = 1.0  # positions kept for the overlay figure, one every this many seconds
@@ -289,7 +289,7 @@ def run_campaign(scenario, runs, seed=0, workers=None, scheduler=None, sample=20
             on_row(row)
 
     try:
-        with _StopOnSignals() as stop:
+        with StopOnSignals((signal.SIGINT, signal.SIGTERM)) as stop:
             if scheduler is not None or client is not None:
                 _run_dask(source, list(items), keep, log_period, chunk_size, scheduler,
                           client, take, stop, timeout_s)
@@ -310,41 +310,6 @@ def run_campaign(scenario, runs, seed=0, workers=None, scheduler=None, sample=20
             "backend": "dask" if (scheduler or client) else "local"}
     result.aggregates = aggregate(result.rows, runs, meta)
     return result
-
-
-class _StopOnSignals:
-    """While a campaign runs in the main thread, Ctrl-C (SIGINT) and SIGTERM only ask it to
-    stop: no new run starts and the loops check ``is_set()`` between runs, so no
-    KeyboardInterrupt lands inside a lock of the executor. A second signal sets ``abort``:
-    the runs in flight end at their next slice and are not kept."""
-
-    def __init__(self):
-        self._event = threading.Event()
-        self.abort = threading.Event()
-        self._old = {}
-
-    def _handler(self, signum, frame):
-        if self._event.is_set():
-            self.abort.set()
-        self._event.set()
-
-    def is_set(self):
-        return self._event.is_set()
-
-    def set(self):
-        self._event.set()
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.getsignal(sig)
-                signal.signal(sig, self._handler)
-        return self
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        return False
 
 
 def _source_dict(scenario):

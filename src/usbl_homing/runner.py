@@ -340,30 +340,40 @@ def polar_start(target, position0, drawn):
                                                      np.cos(e) * np.sin(b), -np.sin(e)])
 
 
-class _SigintFlag:
-    """With ``active`` (and in the main thread), Ctrl-C only sets a flag that the slice loop
-    checks, so a run stops between two slices with nothing lost; otherwise a no-op."""
+class StopOnSignals:
+    """While active (and in the main thread), the given signals only ask to stop: the first
+    sets the flag (``is_set()``), which the slice and campaign loops check between slices or
+    runs, so nothing is lost and no KeyboardInterrupt lands inside a lock; a second one also
+    sets ``abort`` (a campaign then stops its runs in flight). Otherwise a no-op."""
 
-    def __init__(self, active):
+    def __init__(self, signals=(signal.SIGINT,), active=True):
         self.active = active and threading.current_thread() is threading.main_thread()
+        self.signals = signals
         self._event = threading.Event()
-        self._old = None
+        self.abort = threading.Event()
+        self._old = {}
+
+    def _handler(self, signum, frame):
+        if self._event.is_set():
+            self.abort.set()
+        self._event.set()
 
     def is_set(self):
         return self._event.is_set()
 
-    def _handler(self, signum, frame):
+    def set(self):
         self._event.set()
 
     def __enter__(self):
         if self.active:
-            self._old = signal.getsignal(signal.SIGINT)
-            signal.signal(signal.SIGINT, self._handler)
+            for sig in self.signals:
+                self._old[sig] = signal.getsignal(sig)
+                signal.signal(sig, self._handler)
         return self
 
     def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
         return False
 
 
@@ -414,7 +424,7 @@ def simulate(sc, seed=0, log_every=None, interruptible=False, stop=None):
     row = 0
     slice_steps = FIRST_SLICE_STEPS
     start = time.perf_counter()
-    with _SigintFlag(interruptible) as flag:
+    with StopOnSignals(active=interruptible) as flag:
         while st.counters[C_STATUS] == RUNNING and not flag.is_set() and not (
                 stop is not None and stop.is_set()):
             begin = time.perf_counter()
