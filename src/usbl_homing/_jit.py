@@ -19,3 +19,39 @@ def quotient(a, b):
     """a / b with NumPy's semantics (x / 0 is ±inf or nan, no ZeroDivisionError), as the
     array divisions that scalar code replaces: a diverging run ends as "diverged"."""
     return a / b
+
+
+def _borrow_value(context, builder, ty, value):
+    """``value`` of numba type ``ty`` with every array in it (recursively through tuples and
+    namedtuples) replaced by a view of the same memory that owns no reference."""
+    from numba.core import types
+    if isinstance(ty, types.Array):
+        ary = context.make_array(ty)(context, builder, value=value)
+        ary.meminfo = context.get_constant_null(types.MemInfoPointer(ty.dtype))
+        ary.parent = context.get_constant_null(types.pyobject)
+        return ary._getvalue()
+    if isinstance(ty, types.BaseTuple) and len(ty) > 0:
+        items = [_borrow_value(context, builder, t, builder.extract_value(value, i))
+                 for i, t in enumerate(ty)]
+        return context.make_tuple(builder, ty, items)
+    return value
+
+
+if numba.config.DISABLE_JIT:
+    def borrowed(x):
+        """Uncompiled: the value itself (see the compiled version)."""
+        return x
+else:
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def borrowed(typingctx, x):
+        """``x`` (an array, or a record of arrays such as a LoopConfig or RunState) with its
+        arrays as views that own no reference: numba counts references of every array a
+        function takes or passes on (an atomic add and subtract each: 58 % of a continuous
+        step before), and skips the count of an array without an owner. The caller must
+        keep the owner alive while the views are used: use it only on a kernel's arguments,
+        or on arrays that the kernel still uses after its last use of the views."""
+        def codegen(context, builder, signature, args):
+            return _borrow_value(context, builder, signature.args[0], args[0])
+        return x(x), codegen

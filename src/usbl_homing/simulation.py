@@ -18,7 +18,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import njit, njit_inline, quotient
+from ._jit import borrowed, njit, njit_inline, quotient
 from . import vec3 as V
 from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
 from .homing import _guard_current, law_arrays, law_core
@@ -267,24 +267,35 @@ def continuous_work(n_receivers):
                           times=np.empty(n_receivers), full=np.zeros(N_FULL_WORK))
 
 
+def full_or_none(cfg):
+    """The full plant's arrays for the continuous kernels, or None for the reduced plant: a
+    type, so that a run compiles only the plant it uses (numba prunes ``full is None``)."""
+    return cfg.full if cfg.plant_model == PLANT_FULL else None
+
+
 @njit
 def evaluate_into(t, X, q_ref, cfg, out, R, times, fw):
     """Sensors, observer and law at X, and Ẋ of the continuous closed loop there into
     ``out`` (N_STATE): plant, ḋ2 = S(ω_g) d2 and the observer (25); R, times, fw: scratch
     (``ContinuousWork``). Returns tuples (tau, q, z, V2, rho, e, guarded, v_c) (the last
     three: the belief, for the log; v_c before the guard)."""
+    if cfg.plant_model == PLANT_FULL:
+        return evaluate_fields(t, X, q_ref, cfg.target, cfg.usbl, cfg.current_table,
+                               cfg.current_mode, cfg.estimate_rate, cfg.k_obs, cfg.gains,
+                               cfg.veh_law, cfg.veh_plant, cfg.full, out, R, times, fw)
     return evaluate_fields(t, X, q_ref, cfg.target, cfg.usbl, cfg.current_table,
                            cfg.current_mode, cfg.estimate_rate, cfg.k_obs, cfg.gains,
-                           cfg.veh_law, cfg.veh_plant, cfg.plant_model, cfg.full, out, R, times,
-                           fw)
+                           cfg.veh_law, cfg.veh_plant, None, out, R, times, fw)
 
 
-@njit_inline
+@njit
 def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rate, k_obs, gains,
-                    veh_law, veh_plant, plant_model, full, out, R, times, fw):
-    """``evaluate_into`` on the LoopConfig fields it uses, unpacked once per kernel call (a
-    LoopConfig passed or read in the hot loop costs reference counts of its ~50 arrays);
-    inlined into the kernel."""
+                    veh_law, veh_plant, full, out, R, times, fw):
+    """``evaluate_into`` on the LoopConfig fields it uses (a LoopConfig passed in the hot loop
+    costs the reference counts of its ~50 arrays); ``full``: the full plant's arrays, or None
+    for the reduced plant (``full_or_none``). One compiled function for the kernel's four
+    evaluations a step (inlined at its two call sites, it doubled the kernel's compile time);
+    the kernel passes it ``borrowed`` arrays, so the call counts no references."""
     e, d, rho = sense_into(X, target, usbl, R, times)
     v_r = (X[7], X[8], X[9])
     omega = (X[10], X[11], X[12])
@@ -295,7 +306,9 @@ def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rat
         d, rho, v_r, v_c, c_rate, c_accel, omega, R, d2, (q_ref[0], q_ref[1], q_ref[2], q_ref[3]),
         gains, veh_law, (0.0, 0.0, 0.0), False, guard)
     vc = current_derivatives(t, table)[0]
-    if plant_model == PLANT_FULL:  # ideal actuators (fins need the sampled loop)
+    if full is None:
+        plant_derivative_into(X, tau, veh_plant, vc, out)  # fills out[0:13]
+    else:  # ideal actuators (fins need the sampled loop)
         fw[F_TAU6] = tau[0]
         fw[F_TAU6 + 1] = 0.0
         fw[F_TAU6 + 2] = 0.0
@@ -304,8 +317,6 @@ def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rat
             fw[F_VC + i] = vc[i]
         full_rates(X, fw[F_TAU6:F_FINS], fw[F_FINS:F_VC], False, full, fw[F_VC:F_SCRATCH],
                    out, fw[F_SCRATCH:])
-    else:
-        plant_derivative_into(X, tau, veh_plant, vc, out)  # fills out[0:13]
     d2_rate = V.cross(omega_g, d2)
     for i in range(3):
         out[13 + i] = d2_rate[i]
@@ -342,18 +353,22 @@ def closed_loop_derivative(t, X, q_ref, cfg):
 @njit
 def rk4_closed_loop_inplace(t, X, q_ref, dt, cfg, w):
     """One RK4 step of the whole continuous loop (see ``rk4_step_fields``)."""
-    rk4_step_fields(t, X, q_ref, dt, cfg.target, cfg.usbl, cfg.current_table, cfg.current_mode,
-                    cfg.estimate_rate, cfg.k_obs, cfg.gains, cfg.veh_law, cfg.veh_plant,
-                    cfg.plant_model, cfg.full, w)
+    if cfg.plant_model == PLANT_FULL:
+        rk4_step_fields(t, X, q_ref, dt, cfg.target, cfg.usbl, cfg.current_table,
+                        cfg.current_mode, cfg.estimate_rate, cfg.k_obs, cfg.gains, cfg.veh_law,
+                        cfg.veh_plant, cfg.full, w)
+    else:
+        rk4_step_fields(t, X, q_ref, dt, cfg.target, cfg.usbl, cfg.current_table,
+                        cfg.current_mode, cfg.estimate_rate, cfg.k_obs, cfg.gains, cfg.veh_law,
+                        cfg.veh_plant, None, w)
 
 
-@njit_inline
+@njit
 def rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate_rate, k_obs,
-                    gains, veh_law, veh_plant, plant_model, full, w):
+                    gains, veh_law, veh_plant, full, w):
     """One RK4 step of the whole continuous loop, in place, with ``w.k1`` = Ẋ at (t, X)
-    already evaluated (``evaluate_into``); ``w``: the run's ContinuousWork, so nothing is
-    allocated. X += dt/6 (k1 + 2 k2 + 2 k3 + k4), then the quaternion renormalised.
-    Inlined, with ``evaluate_into``, into the kernel (one call site for k2..k4)."""
+    already evaluated (``evaluate_fields``); ``w``: the run's ContinuousWork, so nothing is
+    allocated. X += dt/6 (k1 + 2 k2 + 2 k3 + k4), then the quaternion renormalised."""
     k1, k, acc, xt, R, times, fw = w.k1, w.k, w.acc, w.xt, w.R, w.times, w.full
     h = 0.5 * dt
     for i in range(N_STATE):
@@ -361,8 +376,8 @@ def rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate
         xt[i] = X[i] + h * k1[i]
     for stage in range(3):  # k2, k3, k4
         evaluate_fields(t + dt if stage == 2 else t + h, xt, q_ref, target, usbl, table,
-                        current_mode, estimate_rate, k_obs, gains, veh_law, veh_plant,
-                        plant_model, full, k, R, times, fw)
+                        current_mode, estimate_rate, k_obs, gains, veh_law, veh_plant, full, k,
+                        R, times, fw)
         if stage < 2:
             ahead = h if stage == 0 else dt
             for i in range(N_STATE):
@@ -480,11 +495,17 @@ def log_actuators(st, plant_model, act_model, full):
     if plant_model == PLANT_FULL:
         applied_for_log(st.X, act[0:6], act[6:10], act_model == ACT_FINS, full, act[14:20])
     else:
-        for i in range(6):
-            act[14 + i] = 0.0
-        act[14] = st.tau[0]
-        for i in range(3):
-            act[17 + i] = st.tau[1 + i]
+        log_command(act, st.tau)
+
+
+@njit
+def log_command(act, tau):
+    """``log_actuators`` of the reduced plant: the command itself (ideal actuators)."""
+    for i in range(6):
+        act[14 + i] = 0.0
+    act[14] = tau[0]
+    for i in range(3):
+        act[17 + i] = tau[1 + i]
 
 
 @njit
@@ -682,11 +703,36 @@ def new_run_state(X0, q_ref0):
                     law_state=np.zeros(N_BASELINE_STATE))
 
 
-@njit
 def advance_continuous(st, cfg, log, step_end):
     """The paper's idealisation, law and observer inside every RK4 stage, from the state's
     step up to ``step_end`` (or the run's end). Writes log rows from row 0 of ``log``;
-    returns the rows written. The run has ended when ``counters[C_STATUS] != RUNNING``."""
+    returns the rows written. The run has ended when ``counters[C_STATUS] != RUNNING``.
+    The compiled kernel is specialised on the plant (``full_or_none``)."""
+    return continuous_kernel(st, cfg, log, step_end, full_or_none(cfg))
+
+
+@njit
+def keep_alive(x):
+    """A use of ``x``: numba frees an array after its last use, so a kernel that hands out
+    ``borrowed`` views of an array it allocated calls this after the views' last use."""
+    return None
+
+
+@njit
+def continuous_kernel(st, cfg, log, step_end, full):
+    """``advance_continuous``: the scratch of the run allocated, then the loop on views of
+    every array that count no references (``_jit.borrowed``): st, cfg and log belong to the
+    caller, and the scratch is kept alive until the loop returns."""
+    w = continuous_work(cfg.usbl.receivers.shape[0])
+    row = continuous_loop(borrowed(st), borrowed(cfg), borrowed(log), step_end, borrowed(full),
+                          borrowed(w))
+    keep_alive(w)
+    return row
+
+
+@njit
+def continuous_loop(st, cfg, log, step_end, full, w):
+    """The loop of ``continuous_kernel``; ``full``: see ``evaluate_fields``."""
     X, q_ref, metrics, aux, counters = st.X, st.q_ref, st.metrics, st.aux, st.counters
     tau_held, z_held, act = st.tau, st.z, st.act
     row = 0
@@ -694,18 +740,16 @@ def advance_continuous(st, cfg, log, step_end):
     p_old = np.empty(3)
     log_every, dt = cfg.log_every, cfg.dt
     stop_radius, stop_confirmations, n_steps = cfg.stop_radius, cfg.stop_confirmations, cfg.n_steps
-    full = cfg.plant_model == PLANT_FULL
-    w = continuous_work(cfg.usbl.receivers.shape[0])
     # the fields the loop uses, unpacked once (see ``evaluate_fields``)
     target, usbl, table, current_mode = cfg.target, cfg.usbl, cfg.current_table, cfg.current_mode
     estimate_rate, k_obs, gains, veh_law = cfg.estimate_rate, cfg.k_obs, cfg.gains, cfg.veh_law
-    veh_plant, plant_model, full_arrays = cfg.veh_plant, cfg.plant_model, cfg.full
+    veh_plant, plant_model = cfg.veh_plant, cfg.plant_model
     act_model = cfg.act.model
     while True:
         t = step * dt
         tau, q, z, V2, rho, e, guarded, v_c = evaluate_fields(
             t, X, q_ref, target, usbl, table, current_mode, estimate_rate, k_obs, gains,
-            veh_law, veh_plant, plant_model, full_arrays, w.k1, w.R, w.times, w.full)
+            veh_law, veh_plant, full, w.k1, w.R, w.times, w.full)
         for i in range(4):
             q_ref[i] = q[i]
             tau_held[i] = tau[i]
@@ -717,11 +761,13 @@ def advance_continuous(st, cfg, log, step_end):
         done, status = termination(step, t, X, rho, V2, stop_radius, stop_confirmations,
                                    n_steps, counters, metrics)
         if (step % log_every == 0 or done) and row < log.shape[0]:
-            if full:
+            if full is None:
+                log_command(act, tau_held)
+            else:
                 act[0] = tau[0]
                 for i in range(3):
                     act[3 + i] = tau[1 + i]
-            log_actuators(st, plant_model, act_model, full_arrays)
+                log_actuators(st, plant_model, act_model, full)
             write_row(log, row, t, st, target, table, current_mode)
             row += 1
         if done:
@@ -730,7 +776,7 @@ def advance_continuous(st, cfg, log, step_end):
             return row
         p_old[0], p_old[1], p_old[2] = X[0], X[1], X[2]
         rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate_rate,
-                        k_obs, gains, veh_law, veh_plant, plant_model, full_arrays, w)
+                        k_obs, gains, veh_law, veh_plant, full, w)
         account(X, p_old, tau_held, dt, metrics)
         step += 1
         if step >= step_end:  # the slice ends; the next one starts at this step
