@@ -13,6 +13,12 @@ njit = numba.njit(cache=True, nogil=True)
 # the innermost loop makes no calls and counts no references (2.3x faster RK4 step).
 njit_inline = numba.njit(cache=True, nogil=True, inline="always")
 
+# For functions that only compiled code calls: no CPython and C wrappers are compiled for
+# them (a wrapper unboxing a record of arrays is a large part of a function's compile time:
+# ~30 ms a function at least). Calling one from Python raises numba's error; fine uncompiled.
+njit_internal = numba.njit(cache=True, nogil=True, no_cpython_wrapper=True,
+                           no_cfunc_wrapper=True)
+
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def quotient(a, b):

@@ -17,7 +17,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import njit, njit_internal
 from . import vec3 as V
 from .rotations import (cross, dot3, matvec, minimal_rotation, norm3, quat_continuous,
                         quat_of_frame)
@@ -131,7 +131,7 @@ def initial_free_direction(d0, R, level):
     return R0[:, 1].copy()
 
 
-@njit
+@njit_internal
 def law_core(d, rho, v_r, v_c, c_rate, c_accel, omega, R, d2, q_ref, gains, veh, accel,
              use_accel, guard):
     """``homing_law`` on tuples (3-vectors, the 4-tuple q_ref), returning tuples: what the

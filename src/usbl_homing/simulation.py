@@ -18,7 +18,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import borrowed, njit, njit_inline, quotient
+from ._jit import borrowed, njit, njit_inline, njit_internal, quotient
 from . import vec3 as V
 from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
 from .homing import _guard_current, law_arrays, law_core
@@ -186,7 +186,7 @@ def current_at(t, table):
     return V.arr(c), V.arr(c_dot), V.arr(c_ddot)
 
 
-@njit
+@njit_internal
 def sense_into(X, target, usbl, R, times):
     """Noise-free sensors and the USBL fix at closed-loop state X, allocating nothing: the
     attitude into R (3x3), the fix from the receivers' times of arrival (``times``: scratch)
@@ -215,7 +215,7 @@ def law_current(t, X, R, omega, e, cfg):
                            cfg.current_table)
 
 
-@njit
+@njit_internal
 def current_for_law(t, X, R, omega, e, current_mode, estimate_rate, table):
     """``law_current`` on the fields it uses (the hot path passes no LoopConfig: each
     call with it counts references to its ~50 arrays, about 0.5 µs)."""
@@ -236,7 +236,7 @@ def current_for_law(t, X, R, omega, e, current_mode, estimate_rate, table):
     return zero, zero, zero, False
 
 
-@njit
+@njit_internal
 def keep_belief(aux, e, fresh, guarded, v_c, gains):
     """What the law believed at this evaluation, for the log: the target position e (body),
     whether it came from a fresh fix, and the current it used (after the estimate guard)."""
@@ -288,7 +288,7 @@ def evaluate_into(t, X, q_ref, cfg, out, R, times, fw):
                            cfg.veh_law, cfg.veh_plant, None, out, R, times, fw)
 
 
-@njit
+@njit_internal
 def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rate, k_obs, gains,
                     veh_law, veh_plant, full, out, R, times, fw):
     """``evaluate_into`` on the LoopConfig fields it uses (a LoopConfig passed in the hot loop
@@ -363,7 +363,7 @@ def rk4_closed_loop_inplace(t, X, q_ref, dt, cfg, w):
                         cfg.veh_plant, None, w)
 
 
-@njit
+@njit_internal
 def rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate_rate, k_obs,
                     gains, veh_law, veh_plant, full, w):
     """One RK4 step of the whole continuous loop, in place, with ``w.k1`` = Ẋ at (t, X)
@@ -498,7 +498,7 @@ def log_actuators(st, plant_model, act_model, full):
         log_command(act, st.tau)
 
 
-@njit
+@njit_internal
 def log_command(act, tau):
     """``log_actuators`` of the reduced plant: the command itself (ideal actuators)."""
     for i in range(6):
@@ -658,7 +658,7 @@ def current_step_mean(t, dt, table, out):
         out[i] = (a[i] + 4.0 * b[i] + c[i]) / 6.0
 
 
-@njit
+@njit_internal
 def termination(step, t, X, rho, V2, stop_radius, stop_confirmations, n_steps, counters,
                 metrics):
     """After the law has run at ``step``: (done, status). The stop rule is the vehicle's:
@@ -676,7 +676,7 @@ def termination(step, t, X, rho, V2, stop_radius, stop_confirmations, n_steps, c
     return step >= n_steps, TIME_OUT
 
 
-@njit
+@njit_internal
 def account(X, p_old, tau, dt, metrics):
     """Path length, control effort and peak inputs over one plant step."""
     dx = X[0] - p_old[0]
@@ -703,15 +703,33 @@ def new_run_state(X0, q_ref0):
                     law_state=np.zeros(N_BASELINE_STATE))
 
 
+# The LoopConfig fields the continuous kernel uses: its compiled entry unboxes these ~25
+# arrays instead of the LoopConfig's ~50 (compile time, and Python's dispatch of each slice).
+ContinuousConfig = namedtuple("ContinuousConfig", [
+    "target", "usbl", "current_table", "current_mode", "estimate_rate", "k_obs", "gains",
+    "veh_law", "veh_plant", "act_model", "dt", "log_every", "n_steps", "stop_radius",
+    "stop_confirmations"])
+
+
+def continuous_config(cfg):
+    """The ContinuousConfig of a LoopConfig."""
+    return ContinuousConfig(
+        target=cfg.target, usbl=cfg.usbl, current_table=cfg.current_table,
+        current_mode=cfg.current_mode, estimate_rate=cfg.estimate_rate, k_obs=cfg.k_obs,
+        gains=cfg.gains, veh_law=cfg.veh_law, veh_plant=cfg.veh_plant, act_model=cfg.act.model,
+        dt=cfg.dt, log_every=cfg.log_every, n_steps=cfg.n_steps, stop_radius=cfg.stop_radius,
+        stop_confirmations=cfg.stop_confirmations)
+
+
 def advance_continuous(st, cfg, log, step_end):
     """The paper's idealisation, law and observer inside every RK4 stage, from the state's
     step up to ``step_end`` (or the run's end). Writes log rows from row 0 of ``log``;
     returns the rows written. The run has ended when ``counters[C_STATUS] != RUNNING``.
     The compiled kernel is specialised on the plant (``full_or_none``)."""
-    return continuous_kernel(st, cfg, log, step_end, full_or_none(cfg))
+    return continuous_kernel(st, continuous_config(cfg), log, step_end, full_or_none(cfg))
 
 
-@njit
+@njit_internal
 def keep_alive(x):
     """A use of ``x``: numba frees an array after its last use, so a kernel that hands out
     ``borrowed`` views of an array it allocated calls this after the views' last use."""
@@ -719,20 +737,22 @@ def keep_alive(x):
 
 
 @njit
-def continuous_kernel(st, cfg, log, step_end, full):
-    """``advance_continuous``: the scratch of the run allocated, then the loop on views of
-    every array that count no references (``_jit.borrowed``): st, cfg and log belong to the
-    caller, and the scratch is kept alive until the loop returns."""
-    w = continuous_work(cfg.usbl.receivers.shape[0])
-    row = continuous_loop(borrowed(st), borrowed(cfg), borrowed(log), step_end, borrowed(full),
+def continuous_kernel(st, cc, log, step_end, full):
+    """``advance_continuous`` (``cc``: its ContinuousConfig): the scratch of the run
+    allocated, then the loop on views of every array that count no references
+    (``_jit.borrowed``): st, cc, log and full belong to the caller, and the scratch is kept
+    alive until the loop returns."""
+    w = continuous_work(cc.usbl.receivers.shape[0])
+    row = continuous_loop(borrowed(st), borrowed(cc), borrowed(log), step_end, borrowed(full),
                           borrowed(w))
     keep_alive(w)
     return row
 
 
-@njit
+@njit_internal
 def continuous_loop(st, cfg, log, step_end, full, w):
-    """The loop of ``continuous_kernel``; ``full``: see ``evaluate_fields``."""
+    """The loop of ``continuous_kernel`` (``cfg``: a ContinuousConfig; ``full``: see
+    ``evaluate_fields``)."""
     X, q_ref, metrics, aux, counters = st.X, st.q_ref, st.metrics, st.aux, st.counters
     tau_held, z_held, act = st.tau, st.z, st.act
     row = 0
@@ -743,8 +763,7 @@ def continuous_loop(st, cfg, log, step_end, full, w):
     # the fields the loop uses, unpacked once (see ``evaluate_fields``)
     target, usbl, table, current_mode = cfg.target, cfg.usbl, cfg.current_table, cfg.current_mode
     estimate_rate, k_obs, gains, veh_law = cfg.estimate_rate, cfg.k_obs, cfg.gains, cfg.veh_law
-    veh_plant, plant_model = cfg.veh_plant, cfg.plant_model
-    act_model = cfg.act.model
+    veh_plant, act_model = cfg.veh_plant, cfg.act_model
     while True:
         t = step * dt
         tau, q, z, V2, rho, e, guarded, v_c = evaluate_fields(
@@ -767,7 +786,7 @@ def continuous_loop(st, cfg, log, step_end, full, w):
                 act[0] = tau[0]
                 for i in range(3):
                     act[3 + i] = tau[1 + i]
-                log_actuators(st, plant_model, act_model, full)
+                log_actuators(st, PLANT_FULL, act_model, full)
             write_row(log, row, t, st, target, table, current_mode)
             row += 1
         if done:

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jit import njit, njit_inline
+from ._jit import njit, njit_inline, njit_internal
 from .rotations import cross, dot3, matvec
 
 # Index ranges into the plant state.
@@ -263,7 +263,7 @@ def plant_rates(x, tau, M, a, J, b, lin, quad, r_B, W, B, current_ned, out):
 
 
 
-@njit
+@njit_internal
 def plant_derivative_into(x, tau, veh, current_ned, out):
     """``plant_rates`` with the parameters of a VehicleArrays record."""
     plant_rates(x, tau, veh.M, veh.Minv, veh.J, veh.Jinv, veh.lin, veh.quad, veh.r_B, veh.W,
