@@ -186,13 +186,12 @@ def current_at(t, table):
     return V.arr(c), V.arr(c_dot), V.arr(c_ddot)
 
 
-@njit_internal
+@njit_inline
 def sense_into(X, target, usbl, R, times):
     """Noise-free sensors and the USBL fix at closed-loop state X, allocating nothing: the
     attitude into R (3x3), the fix from the receivers' times of arrival (``times``: scratch)
     by eqs. (4), (24) in the G·B form (``usbl.fix_from_geometry``). Returns (e, d, rho).
-    A call of its own, with the fix inlined into it (inlined itself at the kernel's two
-    evaluation sites, it compiled 3 s longer for no speed)."""
+    Inlined, with the fix, into its one call in the continuous loop (``evaluate_fields``)."""
     quat_to_rotmat_into((X[3], X[4], X[5], X[6]), R)
     e_true = V.mtv(R, (target[0] - X[0], target[1] - X[1], target[2] - X[2]))
     return fix_from_geometry(e_true, usbl, times)

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jit import njit, njit_inline, njit_internal
+from ._jit import njit, njit_inline
 from .rotations import cross, dot3, matvec
 
 # Index ranges into the plant state.
@@ -263,9 +263,9 @@ def plant_rates(x, tau, M, a, J, b, lin, quad, r_B, W, B, current_ned, out):
 
 
 
-@njit_internal
+@njit_inline
 def plant_derivative_into(x, tau, veh, current_ned, out):
-    """``plant_rates`` with the parameters of a VehicleArrays record."""
+    """``plant_rates`` with the parameters of a VehicleArrays record (inlined, as it)."""
     plant_rates(x, tau, veh.M, veh.Minv, veh.J, veh.Jinv, veh.lin, veh.quad, veh.r_B, veh.W,
                 veh.B, current_ned, out)
 
