@@ -255,7 +255,8 @@ def keep_belief(aux, e, fresh, guarded, v_c, gains):
 # arrival, and for the full plant its τ (6), fin angles (4, zero), current (3) and scratch.
 F_TAU6, F_FINS, F_VC, F_SCRATCH = 0, 6, 10, 13
 N_FULL_WORK = F_SCRATCH + N_SCRATCH
-ContinuousWork = namedtuple("ContinuousWork", ["k1", "k", "acc", "xt", "R", "times", "full"])
+ContinuousWork = namedtuple("ContinuousWork", ["k1", "k", "acc", "xt", "R", "times", "full",
+                                               "p_old"])
 
 
 @njit
@@ -263,7 +264,8 @@ def continuous_work(n_receivers):
     """The scratch arrays of one continuous run (allocated once per kernel call)."""
     return ContinuousWork(k1=np.empty(N_STATE), k=np.empty(N_STATE), acc=np.empty(N_STATE),
                           xt=np.empty(N_STATE), R=np.empty((3, 3)),
-                          times=np.empty(n_receivers), full=np.zeros(N_FULL_WORK))
+                          times=np.empty(n_receivers), full=np.zeros(N_FULL_WORK),
+                          p_old=np.empty(3))
 
 
 def full_or_none(cfg):
@@ -362,7 +364,7 @@ def rk4_closed_loop_inplace(t, X, q_ref, dt, cfg, w):
                         cfg.veh_plant, None, w)
 
 
-@njit_internal
+@njit_inline
 def rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate_rate, k_obs,
                     gains, veh_law, veh_plant, full, w):
     """One RK4 step of the whole continuous loop, in place, with ``w.k1`` = Ẋ at (t, X)
@@ -737,26 +739,20 @@ def keep_alive(x):
 
 @njit
 def continuous_kernel(st, cc, log, step_end, full):
-    """``advance_continuous`` (``cc``: its ContinuousConfig): the scratch of the run
-    allocated, then the loop on views of every array that count no references
-    (``_jit.borrowed``): st, cc, log and full belong to the caller, and the scratch is kept
-    alive until the loop returns."""
-    w = continuous_work(cc.usbl.receivers.shape[0])
-    row = continuous_loop(borrowed(st), borrowed(cc), borrowed(log), step_end, borrowed(full),
-                          borrowed(w))
-    keep_alive(w)
-    return row
-
-
-@njit_internal
-def continuous_loop(st, cfg, log, step_end, full, w):
-    """The loop of ``continuous_kernel`` (``cfg``: a ContinuousConfig; ``full``: see
-    ``evaluate_fields``)."""
-    X, q_ref, metrics, aux, counters = st.X, st.q_ref, st.metrics, st.aux, st.counters
-    tau_held, z_held, act = st.tau, st.z, st.act
+    """``advance_continuous`` (``cc``: its ContinuousConfig; ``full``: see
+    ``evaluate_fields``; ``full is None`` is decided when compiling, so only the argument
+    itself is tested). The loop runs on views of every array that count no references
+    (``_jit.borrowed``): st, cc, log and full belong to the caller, and the scratch ``work``
+    is kept alive until the loop ends."""
+    work = continuous_work(cc.usbl.receivers.shape[0])
+    w, cfg, full_arrays = borrowed(work), borrowed(cc), borrowed(full)
+    X, q_ref, metrics, aux, counters = borrowed((st.X, st.q_ref, st.metrics, st.aux,
+                                                 st.counters))
+    tau_held, z_held, act, log = borrowed((st.tau, st.z, st.act, log))
+    st = borrowed(st)
     row = 0
     step = counters[C_STEP]
-    p_old = np.empty(3)
+    p_old = w.p_old
     log_every, dt = cfg.log_every, cfg.dt
     stop_radius, stop_confirmations, n_steps = cfg.stop_radius, cfg.stop_confirmations, cfg.n_steps
     # the fields the loop uses, unpacked once (see ``evaluate_fields``)
@@ -767,7 +763,7 @@ def continuous_loop(st, cfg, log, step_end, full, w):
         t = step * dt
         tau, q, z, V2, rho, e, guarded, v_c = evaluate_fields(
             t, X, q_ref, target, usbl, table, current_mode, estimate_rate, k_obs, gains,
-            veh_law, veh_plant, full, w.k1, w.R, w.times, w.full)
+            veh_law, veh_plant, full_arrays, w.k1, w.R, w.times, w.full)
         for i in range(4):
             q_ref[i] = q[i]
             tau_held[i] = tau[i]
@@ -785,21 +781,22 @@ def continuous_loop(st, cfg, log, step_end, full, w):
                 act[0] = tau[0]
                 for i in range(3):
                     act[3 + i] = tau[1 + i]
-                log_actuators(st, PLANT_FULL, act_model, full)
+                log_actuators(st, PLANT_FULL, act_model, full_arrays)
             write_row(log, row, t, st, target, table, current_mode)
             row += 1
         if done:
-            counters[C_STEP] = step
             counters[C_STATUS] = status
-            return row
+            break
         p_old[0], p_old[1], p_old[2] = X[0], X[1], X[2]
         rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate_rate,
-                        k_obs, gains, veh_law, veh_plant, full, w)
+                        k_obs, gains, veh_law, veh_plant, full_arrays, w)
         account(X, p_old, tau_held, dt, metrics)
         step += 1
         if step >= step_end:  # the slice ends; the next one starts at this step
-            counters[C_STEP] = step
-            return row
+            break
+    counters[C_STEP] = step
+    keep_alive(work)
+    return row
 
 
 @njit
