@@ -20,7 +20,8 @@ njit_internal = numba.njit(cache=True, nogil=True, no_cpython_wrapper=True,
                            no_cfunc_wrapper=True)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy", no_cpython_wrapper=True,
+            no_cfunc_wrapper=True)
 def quotient(a, b):
     """a / b with NumPy's semantics (x / 0 is ±inf or nan, no ZeroDivisionError), as the
     array divisions that scalar code replaces: a diverging run ends as "diverged"."""

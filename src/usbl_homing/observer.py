@@ -7,11 +7,11 @@ z_obs = diag(R, R)[ẽ; ṽ_c] obeys ż_obs = [[-k_obs I, -I], [I, 0]] z_obs exa
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import njit, njit_internal
 from . import vec3 as V
 
 
-@njit
+@njit_internal
 def observer_rate(e_hat, vc_hat, e, v_r, omega, k_obs):
     """(25) on tuples: (ê̇, v̂̇_c)."""
     e_til = V.sub(e, e_hat)

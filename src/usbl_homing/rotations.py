@@ -9,7 +9,7 @@ Conventions (pinned by tests against ``scipy.spatial.transform.Rotation``):
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import njit, njit_internal
 
 
 @njit
@@ -78,7 +78,7 @@ def quat_normalize(q):
     return q / np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
 
 
-@njit
+@njit_internal
 def quat_to_rotmat_into(q, R):
     """Rotation matrix of a unit quaternion (body to NED) into the 3x3 array R; ``q`` any
     4-sequence (an array, or a tuple: nothing allocated)."""

@@ -165,7 +165,15 @@ def current_derivatives(t, table):
     if n == 1 or t < table[0, 0] or t >= table[n - 1, 0]:  # held: no rate
         row = table[0] if (n == 1 or t < table[0, 0]) else table[n - 1]
         return (row[1], row[2], row[3]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-    k = np.searchsorted(table[:, 0], t, side="right") - 1  # right-continuous at the samples
+    # the segment: the last k with t_k <= t (right-continuous at the samples), by bisection
+    # (what np.searchsorted(side="right") - 1 gives, which compiled 0.4 s longer)
+    k, hi = 0, n - 1  # t_0 <= t < t_{n-1}
+    while hi - k > 1:
+        mid = (k + hi) // 2
+        if table[mid, 0] <= t:
+            k = mid
+        else:
+            hi = mid
     tau = t - table[k, 0]
     row = table[k]
     c = (row[1] + tau * (row[4] + tau * (row[7] + tau * row[10])),
@@ -259,7 +267,7 @@ ContinuousWork = namedtuple("ContinuousWork", ["k1", "k", "acc", "xt", "R", "tim
                                                "p_old"])
 
 
-@njit
+@njit_internal
 def continuous_work(n_receivers):
     """The scratch arrays of one continuous run (allocated once per kernel call)."""
     return ContinuousWork(k1=np.empty(N_STATE), k=np.empty(N_STATE), acc=np.empty(N_STATE),
@@ -296,7 +304,8 @@ def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rat
     costs the reference counts of its ~50 arrays); ``full``: the full plant's arrays, or None
     for the reduced plant (``full_or_none``). One compiled function for the kernel's four
     evaluations a step (inlined at its two call sites, it doubled the kernel's compile time);
-    the kernel passes it ``borrowed`` arrays, so the call counts no references."""
+    the kernel passes it ``borrowed`` arrays, so the call counts no references. Not inlined:
+    numba decides ``full is None`` when compiling only on a function's own argument."""
     e, d, rho = sense_into(X, target, usbl, R, times)
     v_r = (X[7], X[8], X[9])
     omega = (X[10], X[11], X[12])
@@ -488,7 +497,7 @@ def write_row(log, row, t, st, target, current_table, current_mode):
         out[LOG0 + 6 + i] = st.act[6 + i]
 
 
-@njit
+@njit_internal
 def log_actuators(st, plant_model, act_model, full):
     """The applied generalized force for the log (RunState.act[14:20]): the actuators' at the
     current state on the full plant, the command itself with ideal actuators on the reduced."""
@@ -509,7 +518,7 @@ def log_command(act, tau):
         act[17 + i] = tau[1 + i]
 
 
-@njit
+@njit_internal
 def all_finite(X):
     for i in range(X.shape[0]):
         if not np.isfinite(X[i]):
@@ -640,7 +649,7 @@ def deliver(t, X, rho_ping, link, metrics, target, s, usbl, ut, rng):
         metrics[M_OUTLIERS] += 1
 
 
-@njit
+@njit_internal
 def current_into(t, table, out):
     """``current_derivatives``' value without allocating (for the plant step)."""
     c = current_derivatives(t, table)[0]

@@ -2,12 +2,13 @@
 
 Numba keeps a tuple in registers, while every small NumPy array is a heap allocation; the law,
 the observer and the sensors run once per control instant of every run of a campaign, so
-they are written on these helpers. ``arr(v)`` and ``tup(a)`` convert at the edges.
+they are written on these helpers. ``arr(v)`` and ``tup(a)`` convert at the edges (and
+may be called from Python); the others only from compiled code (``_jit.njit_internal``).
 """
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import njit, njit_internal
 
 
 @njit
@@ -22,49 +23,49 @@ def arr(v):
     return out
 
 
-@njit
+@njit_internal
 def add(a, b):
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-@njit
+@njit_internal
 def sub(a, b):
     return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
 
 
-@njit
+@njit_internal
 def scale(k, a):
     return (k * a[0], k * a[1], k * a[2])
 
 
-@njit
+@njit_internal
 def axpy(k, a, b):
     """k a + b."""
     return (k * a[0] + b[0], k * a[1] + b[1], k * a[2] + b[2])
 
 
-@njit
+@njit_internal
 def neg(a):
     return (-a[0], -a[1], -a[2])
 
 
-@njit
+@njit_internal
 def dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit
+@njit_internal
 def cross(a, b):
     """a × b = S(a) b."""
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-@njit
+@njit_internal
 def norm(a):
     return np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
 
 
-@njit
+@njit_internal
 def mv(A, x):
     """A x for a 3x3 array A."""
     return (A[0, 0] * x[0] + A[0, 1] * x[1] + A[0, 2] * x[2],
@@ -72,7 +73,7 @@ def mv(A, x):
             A[2, 0] * x[0] + A[2, 1] * x[1] + A[2, 2] * x[2])
 
 
-@njit
+@njit_internal
 def mtv(A, x):
     """Aᵀ x for a 3x3 array A."""
     return (A[0, 0] * x[0] + A[1, 0] * x[1] + A[2, 0] * x[2],
@@ -80,6 +81,6 @@ def mtv(A, x):
             A[0, 2] * x[0] + A[1, 2] * x[1] + A[2, 2] * x[2])
 
 
-@njit
+@njit_internal
 def row(A, i):
     return (A[i, 0], A[i, 1], A[i, 2])
