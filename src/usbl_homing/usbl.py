@@ -165,7 +165,7 @@ class ReceiverArray:
         )
 
 
-@njit
+@njit_inline
 def tdoa_plane_wave(e_a, usbl):
     """Δ = -H_R d / V_S (eq. 3 for every pair), d the direction of e_a."""
     d = e_a / norm3(e_a)
@@ -195,7 +195,7 @@ def spherical_time(e_a, i, usbl):
     return np.sqrt(dx * dx + dy * dy + dz * dz) / usbl.sound_speed
 
 
-@njit
+@njit_inline
 def times_of_arrival(e_a, usbl):
     """t_i = |e_a - r_i| / V_S: exact one-way times from the transponder to each receiver."""
     n = usbl.receivers.shape[0]
@@ -232,7 +232,7 @@ def fix_from_geometry(e_body, usbl, t):
     return position_from_direction_t(times_product(usbl.GB, t), rho_a, m)
 
 
-@njit
+@njit_inline
 def tdoa_from_times(t, usbl):
     m = usbl.pair_i.shape[0]
     delta = np.empty(m)
@@ -281,7 +281,7 @@ def times_product(A, x):
     return (s0, s1, s2)
 
 
-@njit
+@njit_inline
 def _times(A, x):
     """``times_product`` as an array."""
     s = times_product(A, x)
@@ -301,7 +301,7 @@ def position_from_direction_t(d_a, rho_a, mount):
     return e, (quotient(e[0], rho), quotient(e[1], rho), quotient(e[2], rho)), rho
 
 
-@njit
+@njit_inline
 def position_from_direction(d_a, rho_a, usbl):
     """``position_from_direction_t`` on arrays: (e, d, ρ)."""
     e, d, rho = position_from_direction_t(d_a, rho_a, usbl.mount)
