@@ -14,7 +14,12 @@ njit = numba.njit(cache=True, nogil=True)
 njit_inline = numba.njit(cache=True, nogil=True, inline="always")
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+# NumPy's error model (x / 0 is ±inf or nan, no ZeroDivisionError check): loops without
+# that branch compile to SIMD (lanes.py).
+njit_simd = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@njit_simd
 def quotient(a, b):
     """a / b with NumPy's semantics (x / 0 is ±inf or nan, no ZeroDivisionError), as the
     array divisions that scalar code replaces: a diverging run ends as "diverged"."""

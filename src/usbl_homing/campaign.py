@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runner import StopOnSignals, simulate
+from .runner import StopOnSignals, prepare_run, run_prepared
 from .scenario import ScenarioError, load_scenario
 
 SAMPLE_PERIOD_S = 1.0  # positions kept for the overlay figure, one every this many seconds
@@ -64,38 +64,63 @@ def flatten(summary, drawn):
     return row
 
 
-def run_one(sc, index, seed, keep_positions=False, log_period=None, stop=None):
-    """One run of a campaign: its row, and (optionally) its positions at 1 Hz and its
-    decimated log. A run that cannot be set up or fails is a row with status "invalid" and
-    its message, never an exception."""
+def _log_every(sc, keep_positions, log_period):
     period = log_period if log_period else SAMPLE_PERIOD_S
-    log_every = max(1, int(round(period / sc.dt)))
     if not (keep_positions or log_period):
-        log_every = 10 ** 12  # keep only the first and last rows
+        return 10 ** 12  # keep only the first and last rows
+    return max(1, int(round(period / sc.dt)))
+
+
+def _failed(index, seed, exc):
+    """A run that cannot be set up or fails: a row with status "invalid" and its message."""
+    text = str(exc) if isinstance(exc, (ScenarioError, ValueError)) else repr(exc)
+    return {"run": index, "seed": seed, "status": "invalid", "reached": False,
+            "message": text}, None, None
+
+
+def run_batch(sc, items, keep=(), log_period=None, stop=None):
+    """Runs ``items = [(index, seed), ...]`` of a campaign, stepped together (lanes.py):
+    for each, its row, and (for the indices in ``keep``) its positions at 1 Hz, and (with
+    ``log_period``) its decimated log. A run that cannot be set up or fails is a row with
+    status "invalid" and its message, never an exception; the others still run."""
+    out = {}
+    prepared = []
+    shared = None
+    for index, seed in items:
+        try:
+            p = prepare_run(sc, seed, _log_every(sc, index in keep, log_period), shared=shared)
+        except Exception as exc:  # noqa: BLE001 - the run's failure is data
+            out[index] = _failed(index, seed, exc)
+            continue
+        shared = shared or p.cfg
+        prepared.append((index, p))
     try:
-        traj = simulate(sc, seed=seed, log_every=log_every, stop=stop)
-    except Exception as exc:  # noqa: BLE001 - the run's failure is data
-        text = str(exc) if isinstance(exc, (ScenarioError, ValueError)) else repr(exc)
-        return {"run": index, "seed": seed, "status": "invalid", "reached": False,
-                "message": text}, None, None
-    row = {"run": index, **flatten(traj.summary(), traj.drawn)}
-    positions = traj.columns("t", "x", "y", "z") if keep_positions else None
-    log = traj if log_period else None
-    return row, positions, log
+        trajs = run_prepared([p for _, p in prepared], stop=stop)
+    except Exception as exc:  # noqa: BLE001
+        trajs = [exc] * len(prepared)
+    for (index, p), traj in zip(prepared, trajs):
+        if isinstance(traj, Exception):
+            out[index] = _failed(index, p.seed, traj)
+            continue
+        row = {"run": index, **flatten(traj.summary(), traj.drawn)}
+        positions = traj.columns("t", "x", "y", "z") if index in keep else None
+        out[index] = (row, positions, traj if log_period else None)
+    return [out[index] for index, _ in items]
+
+
+def run_one(sc, index, seed, keep_positions=False, log_period=None, stop=None):
+    """One run of a campaign (``run_batch`` of one): its row, positions and log."""
+    return run_batch(sc, [(index, seed)], {index} if keep_positions else (), log_period,
+                     stop)[0]
 
 
 def run_chunk(source, items, keep, log_period):
     """A chunk of runs ``items = [(index, seed), ...]`` of the scenario ``source`` (a parsed
-    TOML dict, so that it travels to other processes); for Dask workers."""
+    TOML dict, so that it travels to other processes), run as batches; for Dask workers."""
     sc = load_scenario(source)
     out = []
-    for index, seed in items:
-        row, pos, traj = run_one(sc, index, seed, keep_positions=index in keep,
-                                 log_period=log_period)
-        log = None
-        if traj is not None:
-            log = traj.data
-        out.append((row, pos, log))
+    for row, pos, traj in run_batch(sc, items, keep, log_period):
+        out.append((row, pos, None if traj is None else traj.data))
     return out
 
 
@@ -294,7 +319,8 @@ def run_campaign(scenario, runs, seed=0, workers=None, scheduler=None, sample=20
                 _run_dask(source, list(items), keep, log_period, chunk_size, scheduler,
                           client, take, stop, timeout_s)
             else:
-                _run_local(sc, items, keep, log_period, workers, take, stop)
+                _run_local(sc, items, keep, log_period, workers, take, stop,
+                           runs - len(done))
             result.interrupted = stop.is_set()
     except KeyboardInterrupt:
         result.interrupted = True
@@ -335,23 +361,42 @@ def _source_dict(scenario):
     return data
 
 
-def _run_local(sc, items, keep, log_period, workers, take, stop):
-    """Threads: the compiled kernel releases the GIL, so W threads run W runs at once."""
-    import os
+def batch_size(runs, workers):
+    """Runs per batch: full blocks of lanes, but at least four batches per worker so the
+    threads stay busy to the end."""
+    from .lanes import LANES
 
+    return int(max(1, min(LANES, math.ceil(runs / (4 * max(1, workers))))))
+
+
+def _batches(items, size):
+    batch = []
+    for item in items:
+        batch.append(item)
+        if len(batch) == size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
+def _run_local(sc, items, keep, log_period, workers, take, stop, runs):
+    """Threads, each stepping a batch of runs at a time: the compiled kernel releases the
+    GIL, so W threads run W batches at once."""
     workers = workers or os.cpu_count() or 1
+    size = batch_size(runs, workers)
+    batches = _batches(items, size)
     # Compile (or load the cache) once, before the threads start.
-    first = None if stop.is_set() else next(items, None)
+    first = None if stop.is_set() else next(batches, None)
     if first is not None:
-        _take_finished(take, _local(sc, first[0], first[1], keep, log_period, stop.abort))
+        _take_finished(take, _local(sc, first, keep, log_period, stop.abort))
     with ThreadPoolExecutor(max_workers=workers) as pool:
         pending = set()
 
         def submit_next():
-            nxt = None if stop.is_set() else next(items, None)
+            nxt = None if stop.is_set() else next(batches, None)
             if nxt is not None:
-                pending.add(pool.submit(_local, sc, nxt[0], nxt[1], keep, log_period,
-                                        stop.abort))
+                pending.add(pool.submit(_local, sc, nxt, keep, log_period, stop.abort))
 
         for _ in range(2 * workers):
             submit_next()
@@ -374,16 +419,15 @@ def _run_local(sc, items, keep, log_period, workers, take, stop):
                 _take_finished(take, fut.result())
 
 
-def _take_finished(take, result):
-    row = result[0]
-    if row.get("status") != "interrupted":  # an aborted run is not finished: not kept
-        take(*result)
+def _take_finished(take, results):
+    for result in results:
+        if result[0].get("status") != "interrupted":  # an aborted run is not finished
+            take(*result)
 
 
-def _local(sc, index, seed, keep, log_period, abort=None):
-    row, pos, traj = run_one(sc, index, seed, keep_positions=index in keep,
-                             log_period=log_period, stop=abort)
-    return row, pos, (traj.data if traj is not None else None)
+def _local(sc, batch, keep, log_period, abort=None):
+    return [(row, pos, (traj.data if traj is not None else None))
+            for row, pos, traj in run_batch(sc, batch, keep, log_period, stop=abort)]
 
 
 def _connect(Client, scheduler, timeout_s):
@@ -426,7 +470,7 @@ def _run_dask(source, items, keep, log_period, chunk_size, scheduler, client, ta
     try:
         n_workers = max(1, sum(w.get("nthreads", 1) for w in
                                client.scheduler_info().get("workers", {}).values()))
-        size = chunk_size or max(1, min(50, len(items) // (4 * n_workers) or 1))
+        size = chunk_size or batch_size(len(items), n_workers)
         chunks = [items[i:i + size] for i in range(0, len(items), size)]
         # a chunk lost with its worker is resubmitted (retries); past that the campaign stops
         futures = client.map(run_chunk, [source] * len(chunks), chunks,

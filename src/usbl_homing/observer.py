@@ -33,16 +33,12 @@ def observer_derivative(xo, e, v_r, omega, k_obs):
 
 
 @njit
-def observer_step(xo, e, v_r, omega, k_obs, dt):
-    """Advance (25) over ``dt`` from a sample of e, v_r, ω. Within the step, v_r and ω are
-    held and e is predicted by its own kinematics ė = -v_r - v̂_c - S(ω)e (eq. before 25,
-    with the estimate at the sample): holding e instead would bias v̂_c by O(k_obs ė dt).
-    RK4 on the resulting linear system."""
-    e = V.tup(e)
-    v_r = V.tup(v_r)
-    omega = V.tup(omega)
-    a = (xo[0], xo[1], xo[2])
-    b = (xo[3], xo[4], xo[5])
+def observer_step_t(a, b, e, v_r, omega, k_obs, dt):
+    """Advance (25) over ``dt`` from ê = a, v̂_c = b and a sample of e, v_r, ω (tuples).
+    Within the step, v_r and ω are held and e is predicted by its own kinematics
+    ė = -v_r - v̂_c - S(ω)e (eq. before 25, with the estimate at the sample): holding e
+    instead would bias v̂_c by O(k_obs ė dt). RK4 on the resulting linear system; returns
+    (ê, v̂_c) as tuples."""
     e_rate = V.sub(V.neg(V.add(v_r, b)), V.cross(omega, e))
     h = 0.5 * dt
     e_mid = V.axpy(h, e_rate, e)
@@ -51,10 +47,18 @@ def observer_step(xo, e, v_r, omega, k_obs, dt):
     ka2, kb2 = observer_rate(V.axpy(h, ka1, a), V.axpy(h, kb1, b), e_mid, v_r, omega, k_obs)
     ka3, kb3 = observer_rate(V.axpy(h, ka2, a), V.axpy(h, kb2, b), e_mid, v_r, omega, k_obs)
     ka4, kb4 = observer_rate(V.axpy(dt, ka3, a), V.axpy(dt, kb3, b), e_end, v_r, omega, k_obs)
+    return V.rk4_combine(a, b, ka1, kb1, ka2, kb2, ka3, kb3, ka4, kb4, dt)
+
+
+@njit
+def observer_step(xo, e, v_r, omega, k_obs, dt):
+    """``observer_step_t`` on arrays: [ê, v̂_c] after ``dt`` as a new array."""
+    a, b = observer_step_t((xo[0], xo[1], xo[2]), (xo[3], xo[4], xo[5]), V.tup(e),
+                           V.tup(v_r), V.tup(omega), k_obs, dt)
     out = np.empty(6)
     for i in range(3):
-        out[i] = a[i] + dt / 6.0 * (ka1[i] + 2.0 * ka2[i] + 2.0 * ka3[i] + ka4[i])
-        out[3 + i] = b[i] + dt / 6.0 * (kb1[i] + 2.0 * kb2[i] + 2.0 * kb3[i] + kb4[i])
+        out[i] = a[i]
+        out[3 + i] = b[i]
     return out
 
 

@@ -192,27 +192,30 @@ def quat_derivative_left(q, omega_g):
 
 
 @njit
-def euler_zyx_from_rotmat(R):
-    """[roll, pitch, yaw] (rad) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    out = np.empty(3)
-    out[0] = np.arctan2(R[2, 1], R[2, 2])
+def euler_zyx_tuple(R):
+    """(roll, pitch, yaw) (rad) of R = Rz(yaw) Ry(pitch) Rx(roll), as a tuple."""
     s = -R[2, 0]
     if s > 1.0:
         s = 1.0
     elif s < -1.0:
         s = -1.0
-    out[1] = np.arcsin(s)
-    out[2] = np.arctan2(R[1, 0], R[0, 0])
+    return np.arctan2(R[2, 1], R[2, 2]), np.arcsin(s), np.arctan2(R[1, 0], R[0, 0])
+
+
+@njit
+def euler_zyx_from_rotmat(R):
+    """[roll, pitch, yaw] (rad) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    out = np.empty(3)
+    out[0], out[1], out[2] = euler_zyx_tuple(R)
     return out
 
 
 @njit
-def rotmat_from_euler_zyx(rpy):
-    """R = Rz(yaw) Ry(pitch) Rx(roll) for rpy = [roll, pitch, yaw] (rad)."""
+def rotmat_from_euler_zyx_into(rpy, R):
+    """R = Rz(yaw) Ry(pitch) Rx(roll) for rpy = (roll, pitch, yaw) (rad), into the 3x3 R."""
     cr, sr = np.cos(rpy[0]), np.sin(rpy[0])
     cp, sp = np.cos(rpy[1]), np.sin(rpy[1])
     cy, sy = np.cos(rpy[2]), np.sin(rpy[2])
-    R = np.empty((3, 3))
     R[0, 0] = cy * cp
     R[0, 1] = cy * sp * sr - sy * cr
     R[0, 2] = cy * sp * cr + sy * sr
@@ -222,6 +225,13 @@ def rotmat_from_euler_zyx(rpy):
     R[2, 0] = -sp
     R[2, 1] = cp * sr
     R[2, 2] = cp * cr
+
+
+@njit
+def rotmat_from_euler_zyx(rpy):
+    """R = Rz(yaw) Ry(pitch) Rx(roll) for rpy = [roll, pitch, yaw] (rad)."""
+    R = np.empty((3, 3))
+    rotmat_from_euler_zyx_into(rpy, R)
     return R
 
 

@@ -12,10 +12,11 @@ import numpy as np
 from .baselines import LAWS, default_baseline_gains
 from .homing import GainArrays, guard_current, initial_free_direction, reference_velocity
 from .rotations import matTvec, quat_normalize, rotmat_from_euler_zyx, rotmat_to_quat
+from .lanes import LANES, advance_lanes, lane_state, new_batch
 from .simulation import (BELIEVED_INSIDE, C_STATUS, C_STEP, COLUMNS, CURRENT_MODES,
-                         ESTIMATE_RATES, MODES, N_STATE, NOT_FINITE, RUNNING, TIME_OUT,
-                         LoopConfig, advance, current_at, current_pieces, new_run_state,
-                         write_row)
+                         ESTIMATE_RATES, MODES, N_STATE, NOT_FINITE, RUNNING, SAMPLED, TIME_OUT,
+                         LoopConfig, RunState, advance_continuous, current_at, current_pieces,
+                         new_run_state, write_row)
 from .checks import check_start
 from .plant_full import loop_arrays
 from .scenario import POLAR_START, CurrentWarning, ScenarioError
@@ -395,6 +396,7 @@ def simulate(sc, seed=0, log_every=None, interruptible=False, stop=None):
     ``interruptible`` (main thread only), Ctrl-C ends the run at the end of the slice and
     returns what was done, with status "interrupted"; otherwise Ctrl-C acts as usual.
     ``stop``: a threading.Event that, once set, does the same from another thread.
+    Many runs at once: ``simulate_batch`` (the same runs, bit for bit).
 
     Returns a ``Trajectory``: ``traj["x"]`` (any name of ``simulation.COLUMNS``),
     ``traj.columns(...)``, ``traj.summary()`` (the metrics of summary.json),
@@ -405,48 +407,163 @@ def simulate(sc, seed=0, log_every=None, interruptible=False, stop=None):
         traj = simulate(load_scenario("paper-1"))
         print(traj.status_name, traj.summary()["time_to_reach_s"], traj["rho"][-1])
     """
+    return simulate_batch(sc, [seed], None if log_every is None else [log_every],
+                          interruptible=interruptible, stop=stop, stacklevel=3)[0]
+
+
+@dataclass
+class PreparedRun:
+    """One run set up for the compiled loop: the scenario with its draws, what was drawn,
+    its generator (positioned after the draws), its loop inputs and its state at t0."""
+    sc: object
+    seed: int
+    drawn: dict
+    rng: np.random.Generator
+    cfg: LoopConfig
+    state: RunState
+    vehicle: object
+
+
+def prepare_run(sc, seed, log_every=None, shared=None, stacklevel=2):
+    """Draw run ``seed``'s random values (in the order of ``simulate``) and build its loop
+    inputs. ``shared``: the LoopConfig of another run of the same scenario, whose fields
+    every run shares (only the target, the current and the plant vehicle are per run)."""
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     sc, drawn = draw_random(sc, rng)
     if log_every is not None:
         sc = dataclasses.replace(sc, log_every=int(log_every))
     table = sc.current.table(sc.t_max, rng)  # draws in a fixed order: current, parameters,
     veh = plant_vehicle(sc, rng)  # then the sensor noise inside the loop
-    cfg = loop_config(sc, current_table=table, vehicle=veh)
+    if shared is None:
+        cfg = loop_config(sc, current_table=table, vehicle=veh)
+    else:
+        cfg = shared._replace(target=np.asarray(sc.target_ned, float),
+                              current_table=current_pieces(table, sc.current.interpolation),
+                              veh_plant=veh.arrays(), log_every=int(sc.log_every))
     if sc.current.model == "gauss-markov":
         text = sc.current.speed_warning(sc.gains.desired_speed, cfg.current_table)
         if text:
-            warnings.warn(text, CurrentWarning, stacklevel=2)
+            warnings.warn(text, CurrentWarning, stacklevel=stacklevel + 1)
     st = new_run_state(initial_state(sc, cfg), np.array([1.0, 0.0, 0.0, 0.0]))
-    # One buffer for the whole log, as large as the run could need (bounded at load by
-    # checks.check_log_size): pages the run never writes are never touched, so the memory
-    # used is the log's own size, and the log is a view of it (no copy at the end).
-    buf = np.empty((cfg.n_steps // cfg.log_every + 3, len(COLUMNS)))
-    row = 0
+    return PreparedRun(sc=sc, seed=seed, drawn=drawn, rng=rng, cfg=cfg, state=st, vehicle=veh)
+
+
+def _log_capacity(cfg):
+    """Rows a run's log may need (bounded at load by checks.check_log_size): pages a run never
+    writes are never touched, so the memory used is the log's own size."""
+    return cfg.n_steps // cfg.log_every + 3
+
+
+def _slices(advance_slice, flag, stop):
+    """Call ``advance_slice(step_end)`` (it returns the step reached and whether the run or
+    batch has ended) in slices of about SLICE_WALL_S of wall time, until it has ended or a
+    stop is asked for."""
     slice_steps = FIRST_SLICE_STEPS
-    start = time.perf_counter()
-    with StopOnSignals(active=interruptible) as flag:
-        while st.counters[C_STATUS] == RUNNING and not flag.is_set() and not (
-                stop is not None and stop.is_set()):
-            begin = time.perf_counter()
-            step_end = int(st.counters[C_STEP]) + slice_steps
-            row += advance(st, cfg, buf[row:], rng, step_end)
-            took = time.perf_counter() - begin
-            # aim the next slice at SLICE_WALL_S, growing at most 8x at a time
-            slice_steps = int(min(8 * slice_steps, max(FIRST_SLICE_STEPS,
-                                  slice_steps * SLICE_WALL_S / max(took, 1e-6))))
-    if st.counters[C_STATUS] == RUNNING:  # interrupted: log the last instant too
-        write_row(buf, row, int(st.counters[C_STEP]) * cfg.dt, st, cfg.target,
-                  cfg.current_table, cfg.current_mode)
-        row += 1
-    wall = time.perf_counter() - start
-    data = buf[:row]
+    step = 0
+    while not flag.is_set() and not (stop is not None and stop.is_set()):
+        begin = time.perf_counter()
+        step, ended = advance_slice(step + slice_steps)
+        if ended:
+            return
+        took = time.perf_counter() - begin
+        # aim the next slice at SLICE_WALL_S, growing at most 8x at a time
+        slice_steps = int(min(8 * slice_steps, max(FIRST_SLICE_STEPS,
+                              slice_steps * SLICE_WALL_S / max(took, 1e-6))))
+
+
+def _trajectory(p, st, data, wall):
+    sc, cfg = p.sc, p.cfg
     return Trajectory(scenario=sc.name, data=data, end=int(st.counters[C_STATUS]),
                       steps=int(st.counters[C_STEP]), wall_time_s=wall,
                       stop_radius_m=sc.stop_radius, r_min_m=sc.r_min, final_state=st.X,
                       target_ned=np.array(sc.target_ned), current_mode=sc.current_mode,
-                      metrics=st.metrics, seed=seed, plant_vehicle=veh, drawn=drawn,
-                      input_limits=cfg.sensors.max_tau.copy() if sc.realism.saturation else None)
+                      metrics=st.metrics, seed=p.seed, plant_vehicle=p.vehicle,
+                      drawn=p.drawn,
+                      input_limits=cfg.sensors.max_tau.copy() if sc.realism.saturation
+                      else None)
 
 
-__all__ = ["simulate", "Trajectory", "loop_config", "initial_state", "draw_random",
+def simulate_batch(sc, seeds, log_every=None, interruptible=False, stop=None, stacklevel=2):
+    """The runs ``seeds`` of scenario ``sc`` (``log_every``: one decimation per run, or
+    None for the scenario's), as a list of Trajectories equal bit for bit to
+    ``simulate(sc, seed)`` of each. In sampled mode up to ``lanes.LANES`` runs step together
+    in one compiled call (lanes.py); in continuous mode they run one after the other.
+    A Trajectory's ``wall_time_s`` is its share of the batch's wall time."""
+    seeds = list(seeds)
+    every = [None] * len(seeds) if log_every is None else list(log_every)
+    runs = []
+    for seed, k in zip(seeds, every):
+        runs.append(prepare_run(sc, seed, k, shared=runs[0].cfg if runs else None,
+                                stacklevel=stacklevel + 1))
+    return run_prepared(runs, interruptible, stop)
+
+
+def run_prepared(runs, interruptible=False, stop=None):
+    """Run PreparedRuns of one scenario (``prepare_run``; each may carry its own log
+    decimation): batches of up to LANES lanes in sampled mode, one after the other in
+    continuous mode. Returns their Trajectories in order."""
+    out = []
+    if runs and runs[0].cfg.mode == SAMPLED:
+        for i in range(0, len(runs), LANES):
+            out += _run_lanes(runs[i:i + LANES], interruptible, stop)
+        return out
+    for p in runs:
+        out.append(_run_continuous(p, interruptible, stop, time.perf_counter()))
+    return out
+
+
+def _run_continuous(p, interruptible, stop, start):
+    cfg, st = p.cfg, p.state
+    buf = np.empty((_log_capacity(cfg), len(COLUMNS)))
+    rows = [0]
+
+    def advance_slice(step_end):
+        rows[0] += advance_continuous(st, cfg, buf[rows[0]:], step_end)
+        return int(st.counters[C_STEP]), st.counters[C_STATUS] != RUNNING
+
+    with StopOnSignals(active=interruptible) as flag:
+        _slices(advance_slice, flag, stop)
+    row = rows[0]
+    if st.counters[C_STATUS] == RUNNING:  # interrupted: log the last instant too
+        write_row(buf, row, int(st.counters[C_STEP]) * cfg.dt, st, cfg.target,
+                  cfg.current_table, cfg.current_mode)
+        row += 1
+    return _trajectory(p, st, buf[:row], time.perf_counter() - start)
+
+
+def _run_lanes(runs, interruptible, stop):
+    from numba.typed import List
+
+    start = time.perf_counter()
+    cfg = runs[0].cfg
+    caps = [_log_capacity(p.cfg) for p in runs]
+    b = new_batch([p.state for p in runs], [p.cfg.target for p in runs],
+                  [p.cfg.current_table for p in runs], [p.cfg.veh_plant.flat for p in runs],
+                  [p.cfg.log_every for p in runs], caps)
+    vehs = List([p.cfg.veh_plant for p in runs])
+    rngs = List([p.rng for p in runs])
+    buf = np.empty((int(sum(caps)), len(COLUMNS)))
+
+    def advance_slice(step_end):
+        advance_lanes(b, cfg, vehs, rngs, buf, step_end)
+        return int(b.counters[b.slot_lane[0], C_STEP]), b.n_running[0] == 0
+
+    with StopOnSignals(active=interruptible) as flag:
+        _slices(advance_slice, flag, stop)
+    wall = (time.perf_counter() - start) / len(runs)
+    out = []
+    for lane, p in enumerate(runs):
+        st = lane_state(b, lane)
+        row = int(b.log_at[lane] + b.log_rows[lane])
+        if st.counters[C_STATUS] == RUNNING:  # interrupted: log the last instant too
+            write_row(buf, row, int(st.counters[C_STEP]) * cfg.dt, st, p.cfg.target,
+                      p.cfg.current_table, cfg.current_mode)
+            row += 1
+        # each run's own arrays (not views of the batch), as a run of its own has
+        st = RunState(*(np.array(a) for a in st))
+        out.append(_trajectory(p, st, buf[b.log_at[lane]:row], wall))
+    return out
+
+
+__all__ = ["simulate", "simulate_batch", "prepare_run", "run_prepared", "Trajectory", "loop_config", "initial_state", "draw_random",
            "STATUSES", "EXIT_CODES"]

@@ -13,9 +13,10 @@ import numpy as np
 
 from . import vec3 as V
 from ._jit import njit
-from .rotations import (dot3, euler_zyx_from_rotmat, matmul3, matTvec, norm3,
-                        quat_to_rotmat, rotmat_from_euler_zyx, solve3)
-from .usbl import estimate_position, estimate_position_from_times, measure, times_into
+from .rotations import (dot3, euler_zyx_tuple, matmul3, matTvec, norm3, quat_to_rotmat,
+                        quat_to_rotmat_into, rotmat_from_euler_zyx_into, solve3)
+from .usbl import (estimate_position, measure, position_from_direction_t, times_into,
+                   times_product)
 from .vehicle import linear_acceleration
 
 SensorConfig = namedtuple("SensorConfig", [
@@ -72,27 +73,47 @@ def normal3(rng, sigma):
 
 
 @njit
-def onboard_measurements(X, tau, s, veh, rng):
-    """DVL (water-relative velocity), gyro, AHRS attitude (noisy Euler angles) and, for
-    Remark 3, the accelerometer's v̇_r (the plant's, under the command being held).
-    ``s``: the SensorConfig; ``veh``: the plant's vehicle."""
-    R = quat_to_rotmat(X[3:7])
-    v_r = X[7:10] + normal3(rng, s.dvl_sigma) if s.dvl_sigma > 0 else X[7:10].copy()
-    omega = X[10:13] + normal3(rng, s.gyro_sigma) if s.gyro_sigma > 0 else X[10:13].copy()
+def _noisy3(X, i0, rng, sigma):
+    """X[i0:i0+3] plus independent N(0, sigma²) noise (drawn in order), as a tuple."""
+    if sigma > 0:
+        n0 = sigma * rng.standard_normal()
+        n1 = sigma * rng.standard_normal()
+        n2 = sigma * rng.standard_normal()
+        return X[i0] + n0, X[i0 + 1] + n1, X[i0 + 2] + n2
+    return X[i0], X[i0 + 1], X[i0 + 2]
+
+
+@njit
+def onboard_measurements_into(X, tau, s, veh, rng, R_m):
+    """DVL (water-relative velocity), gyro, AHRS attitude (noisy Euler angles, into the 3x3
+    ``R_m``) and, for Remark 3, the accelerometer's v̇_r (the plant's, under the command
+    being held); tuples (v_r, ω, accel), nothing allocated but the accelerometer's.
+    ``s``: the SensorConfig; ``veh``: the plant's vehicle. Draws in the order DVL, gyro,
+    roll, pitch, yaw, accelerometer."""
+    v_r = _noisy3(X, 7, rng, s.dvl_sigma)
+    omega = _noisy3(X, 10, rng, s.gyro_sigma)
+    quat_to_rotmat_into((X[3], X[4], X[5], X[6]), R_m)
     if s.roll_pitch_sigma > 0 or s.yaw_sigma > 0:
-        eul = euler_zyx_from_rotmat(R)
-        eul[0] += s.roll_pitch_sigma * rng.standard_normal()
-        eul[1] += s.roll_pitch_sigma * rng.standard_normal()
-        eul[2] += s.yaw_sigma * rng.standard_normal()
-        R_m = rotmat_from_euler_zyx(eul)
-    else:
-        R_m = R
-    accel = np.zeros(3)
+        roll, pitch, yaw = euler_zyx_tuple(R_m)
+        roll += s.roll_pitch_sigma * rng.standard_normal()
+        pitch += s.roll_pitch_sigma * rng.standard_normal()
+        yaw += s.yaw_sigma * rng.standard_normal()
+        rotmat_from_euler_zyx_into((roll, pitch, yaw), R_m)
+    accel = (0.0, 0.0, 0.0)
     if s.use_accel:
-        accel = linear_acceleration(R, X[7:10], X[10:13], tau[0], veh)
+        a = linear_acceleration(quat_to_rotmat(X[3:7]), X[7:10], X[10:13], tau[0], veh)
         if s.accel_sigma > 0:
-            accel = accel + normal3(rng, s.accel_sigma)
-    return v_r, omega, R_m, accel
+            a = a + normal3(rng, s.accel_sigma)
+        accel = (a[0], a[1], a[2])
+    return v_r, omega, accel
+
+
+@njit
+def onboard_measurements(X, tau, s, veh, rng):
+    """``onboard_measurements_into`` as new arrays: (v_r, ω, R_m, accel)."""
+    R_m = np.empty((3, 3))
+    v_r, omega, accel = onboard_measurements_into(X, tau, s, veh, rng, R_m)
+    return V.arr(v_r), V.arr(omega), R_m, V.arr(accel)
 
 
 @njit
@@ -102,36 +123,64 @@ def true_position_body(X, target):
 
 
 @njit
-def usbl_fix(X, rho_ping, target, s, usbl, ut, rng):
+def true_position_body_t(X, target):
+    """The target in the body frame, Rᵀ(target - p), as a tuple (nothing allocated)."""
+    qw, qx, qy, qz = X[3], X[4], X[5], X[6]
+    R00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    R01 = 2.0 * (qx * qy - qw * qz)
+    R02 = 2.0 * (qx * qz + qw * qy)
+    R10 = 2.0 * (qx * qy + qw * qz)
+    R11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    R12 = 2.0 * (qy * qz - qw * qx)
+    R20 = 2.0 * (qx * qz - qw * qy)
+    R21 = 2.0 * (qy * qz + qw * qx)
+    R22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    d0, d1, d2 = target[0] - X[0], target[1] - X[1], target[2] - X[2]
+    return (R00 * d0 + R10 * d1 + R20 * d2, R01 * d0 + R11 * d1 + R21 * d2,
+            R02 * d0 + R12 * d1 + R22 * d2)
+
+
+@njit
+def usbl_fix_into(X, rho_ping, target, s, usbl, ut, rng, t):
     """One USBL fix from the state X at the reply's arrival: TDOA from the true geometry
     (``ut``, cfg.usbl_true) with per-receiver noise, range c_nom/c_true times the true one (or
     the one at the ping, with latency) with common-mode noise, then eqs. (4) and (24) with the
-    assumed array (``usbl``, cfg.usbl). Returns (e, is_outlier)."""
-    e_true = true_position_body(X, target)
-    e_a = e_true - ut.mount
+    assumed array (``usbl``, cfg.usbl). ``t``: scratch for the receivers' times of arrival.
+    Returns (e as a tuple, is_outlier)."""
+    e_true = true_position_body_t(X, target)
+    m = ut.mount
+    e_a = (e_true[0] - m[0], e_true[1] - m[1], e_true[2] - m[2])
     rho_a = norm3(e_a) if rho_ping < 0.0 else rho_ping
     if s.noisy:
-        n = ut.receivers.shape[0]
-        t = np.empty(n)
         times_into(e_a, ut, t)
         if s.toa_sigma > 0:
-            for i in range(n):
+            for i in range(t.shape[0]):
                 t[i] += s.toa_sigma * rng.standard_normal()
         travel = rho_a / ut.sound_speed
         if s.range_time_sigma > 0:
             travel += s.range_time_sigma * rng.standard_normal()
         rho_meas = usbl.sound_speed * travel
-        e, d, rho = estimate_position_from_times(t, rho_meas, usbl)
+        e = position_from_direction_t(times_product(usbl.GB, t), rho_meas, usbl.mount)[0]
     else:
-        delta, _ = measure(e_true, ut)
+        delta, _ = measure(V.arr(e_true), ut)
         rho_meas = rho_a * (usbl.sound_speed / ut.sound_speed)
-        e, d, rho = estimate_position(delta, rho_meas, usbl)
+        e = V.tup(estimate_position(delta, rho_meas, usbl)[0])
     outlier = False
     if s.p_outlier > 0 and rng.random() < s.p_outlier:
-        u = normal3(rng, 1.0)
-        e = e + s.outlier_m * u / norm3(u)
+        u = (rng.standard_normal(), rng.standard_normal(), rng.standard_normal())
+        n = norm3(u)
+        e = (e[0] + s.outlier_m * u[0] / n, e[1] + s.outlier_m * u[1] / n,
+             e[2] + s.outlier_m * u[2] / n)
         outlier = True
     return e, outlier
+
+
+@njit
+def usbl_fix(X, rho_ping, target, s, usbl, ut, rng):
+    """``usbl_fix_into`` with new arrays: (e, is_outlier)."""
+    e, outlier = usbl_fix_into(X, rho_ping, target, s, usbl, ut, rng,
+                               np.empty(ut.receivers.shape[0]))
+    return V.arr(e), outlier
 
 
 @njit
@@ -188,21 +237,24 @@ def _dead_reckoning_rate(e, v_c, v_r, omega):
 
 
 @njit
-def predict_step(xo, v_r, omega, v_c, dt):
+def predict_step_t(a, b, v_r, omega, dt):
     """Dead reckoning of the target position between fixes: ė = -v_r - v_c - S(ω)e, with the
-    current the law uses, constant in NED (v̇_c = -S(ω)v_c); RK4 with v_r, ω held.
-    Returns [ê, v_c] after ``dt``."""
-    v_r = V.tup(v_r)
-    omega = V.tup(omega)
-    a = (xo[0], xo[1], xo[2])
-    b = V.tup(v_c)
+    current the law uses, constant in NED (v̇_c = -S(ω)v_c); RK4 with v_r, ω held, from
+    e = a, v_c = b (tuples). Returns (ê, v_c) after ``dt`` as tuples."""
     h = 0.5 * dt
     ka1, kb1 = _dead_reckoning_rate(a, b, v_r, omega)
     ka2, kb2 = _dead_reckoning_rate(V.axpy(h, ka1, a), V.axpy(h, kb1, b), v_r, omega)
     ka3, kb3 = _dead_reckoning_rate(V.axpy(h, ka2, a), V.axpy(h, kb2, b), v_r, omega)
     ka4, kb4 = _dead_reckoning_rate(V.axpy(dt, ka3, a), V.axpy(dt, kb3, b), v_r, omega)
+    return V.rk4_combine(a, b, ka1, kb1, ka2, kb2, ka3, kb3, ka4, kb4, dt)
+
+
+@njit
+def predict_step(xo, v_r, omega, v_c, dt):
+    """``predict_step_t`` on arrays: [ê, v_c] after ``dt`` as a new array."""
+    a, b = predict_step_t((xo[0], xo[1], xo[2]), V.tup(v_c), V.tup(v_r), V.tup(omega), dt)
     out = np.empty(6)
     for i in range(3):
-        out[i] = a[i] + dt / 6.0 * (ka1[i] + 2.0 * ka2[i] + 2.0 * ka3[i] + ka4[i])
-        out[3 + i] = b[i] + dt / 6.0 * (kb1[i] + 2.0 * kb2[i] + 2.0 * kb3[i] + kb4[i])
+        out[i] = a[i]
+        out[3 + i] = b[i]
     return out

@@ -22,13 +22,14 @@ from ._jit import njit, njit_inline, quotient
 from . import vec3 as V
 from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
 from .homing import _guard_current, law_arrays, law_core
-from .observer import observer_rate, observer_step
+from .observer import observer_rate, observer_step_t
 from .rotations import (euler_zyx_from_rotmat, norm3, quat_to_rotmat,
                         quat_to_rotmat_into, rotate_tuple)
 from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED,
                       M_PATH, M_PEAK, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
-                      M_T_REACH, M_USED, N_LINK, N_METRICS, gate_accepts, onboard_measurements,
-                      predict_step, saturate_inplace, true_position_body, usbl_fix)
+                      M_T_REACH, M_USED, N_LINK, N_METRICS, gate_accepts,
+                      onboard_measurements_into, predict_step_t, saturate_inplace,
+                      true_position_body_t, usbl_fix_into)
 from .usbl import fix_from_geometry
 from .vehicle import N_PLANT, plant_derivative_into, plant_rates
 from .plant_full import (ACT_FINS, LOG_COLUMNS, N_ACT, N_FINS, N_SCRATCH, PLANT_FULL,
@@ -390,19 +391,19 @@ def rk4_closed_loop(t, X, q_ref, dt, cfg):
 
 @njit
 def rk4_plant_inplace(x, tau, dt, veh, current_ned, work):
-    """One RK4 step of the plant, in place, with the input held (zero-order hold); ``work``
-    is a (5, 13) scratch array, so the hot loop allocates nothing, and the rates are inlined
-    at their one call site below. The current enters only ṗ, additively, so one value,
-    RK4's weighted mean of it over the step, gives exactly the RK4 result (callers pass
-    ``current_step_mean``)."""
-    M, a, J, b = veh.M, veh.Minv, veh.J, veh.Jinv
-    lin, quad, r_B, W, B = veh.lin, veh.quad, veh.r_B, veh.W, veh.B
+    """One RK4 step of one vehicle's plant, in place, with the input held (zero-order hold);
+    ``work`` is a (5, 13) scratch array, so the loop allocates nothing. The current enters
+    only ṗ, additively, so one value, RK4's weighted mean of it over the step, gives exactly
+    the RK4 result (callers pass ``current_step_mean``). The step API, the Gymnasium
+    environment and the tests use it; runs step blocks of vehicles (lanes.rk4_lanes, the
+    same arithmetic)."""
+    P = veh.flat
     acc, k, xt = work[0], work[1], work[4]
     for i in range(N_PLANT):
         xt[i] = x[i]
         acc[i] = 0.0
     for stage in range(4):  # k1 .. k4; acc = k1 + 2 k2 + 2 k3 + k4
-        plant_rates(xt, tau, M, a, J, b, lin, quad, r_B, W, B, current_ned, k)
+        plant_rates(xt, tau, P, current_ned, k)
         weight = 1.0 if (stage == 0 or stage == 3) else 2.0
         h = 0.5 * dt if stage < 2 else dt
         for i in range(N_PLANT):
@@ -412,7 +413,7 @@ def rk4_plant_inplace(x, tau, dt, veh, current_ned, work):
         x[i] += dt / 6.0 * acc[i]
     n = np.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
     for i in range(3, 7):
-        x[i] /= n
+        x[i] = quotient(x[i], n)
 
 
 @njit
@@ -496,25 +497,28 @@ def all_finite(X):
 
 
 @njit_inline
-def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_state, z_out):
+def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, table, veh, rng, law_state,
+                    z_out, R_m, s, T, current_mode, estimate_rate, law, gains, veh_law, baseline,
+                    k_obs, sound_speed):
     """Sampled mode, one control instant: sensors, the USBL fix (or the prediction between
     fixes), the current the law uses, the law (the paper's, or a baseline of baselines.py on
     the same e_use, with its state ``law_state``), saturation; then d2 and the observer (or
     the dead-reckoning predictor) are advanced over the control period. Mutates X, link,
     metrics, law_state and the belief kept in ``aux`` (e used, fresh fix, guarded, current
     used); the new command replaces ``tau_prev`` (once the accelerometer has read it), q
-    goes into ``q_ref`` and z into ``z_out``, so nothing is allocated for them.
-    Returns (V2, rho). Inlined into ``advance_sampled``: a LoopConfig
-    passed to a call counts references to its ~50 arrays (about 0.5 µs an instant)."""
-    s = cfg.sensors
-    T = cfg.control_steps * cfg.dt
-    v_r, omega, R_m, accel = onboard_measurements(X, tau_prev, s, cfg.veh_plant, rng)
-    # 3-vectors as tuples from here (no allocation; the same arithmetic as on arrays)
-    if cfg.current_mode == CURRENT_OBSERVER:
+    goes into ``q_ref``, z into ``z_out`` and the measured attitude into ``R_m`` (3x3
+    scratch), so nothing is allocated. ``table``, ``veh``: this run's current
+    (current_pieces) and plant vehicle; the rest (``s``: SensorConfig, ``T``: the control
+    period, then LoopConfig's fields of the same names, ``sound_speed`` the assumed array's)
+    is shared by the runs of a batch, unpacked once per kernel call: a LoopConfig read at
+    every instant counts references to its ~50 arrays (about 0.5 µs an instant).
+    Returns (V2, rho). Inlined into the kernel (``lanes.advance_lanes``)."""
+    v_r, omega, accel = onboard_measurements_into(X, tau_prev, s, veh, rng, R_m)
+    if current_mode == CURRENT_OBSERVER:
         v_c = (X[19], X[20], X[21])
     else:
-        v_c = current_for_law(t, X, R_m, V.tup(omega), (0.0, 0.0, 0.0), cfg.current_mode,
-                              cfg.estimate_rate, cfg.current_table)[0]
+        v_c = current_for_law(t, X, R_m, omega, (0.0, 0.0, 0.0), current_mode,
+                              estimate_rate, table)[0]
 
     # The fix delivered since the last instant, brought forward to now (age t - t_fix).
     fresh = False
@@ -525,10 +529,10 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_sta
         e_fix = (link[6], link[7], link[8])
         age = t - link[5]
         if age > 0.0:  # ė = -v_r - v_c - S(ω)e over the age
-            e_fix = V.add(e_fix, V.scale(age, V.sub(V.sub(V.neg(V.tup(v_r)), v_c),
-                                                    V.cross(V.tup(omega), e_fix))))
+            e_fix = V.add(e_fix, V.scale(age, V.sub(V.sub(V.neg(v_r), v_c),
+                                                    V.cross(omega, e_fix))))
         accept = True
-        if s.gate and not gate_accepts(V.arr(e_fix), X[16:19], s, cfg.usbl.sound_speed):
+        if s.gate and not gate_accepts(V.arr(e_fix), X[16:19], s, sound_speed):
             link[10] += 1
             accept = link[10] > s.gate_max_rejections  # re-acquire after a run of rejections
         if accept:
@@ -546,19 +550,18 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_sta
     d = (e_use[0] / rho, e_use[1] / rho, e_use[2] / rho)
     # The observer's innovation this instant (zero without a fresh fix: no measurement).
     e_obs = e_use if fresh else (X[16], X[17], X[18])
-    vc_t, c_rate, c_accel, guard = current_for_law(t, X, R_m, V.tup(omega), e_obs,
-                                                    cfg.current_mode, cfg.estimate_rate,
-                                                    cfg.current_table)
-    if cfg.law == LAW_BATISTA:
+    vc_t, c_rate, c_accel, guard = current_for_law(t, X, R_m, omega, e_obs, current_mode,
+                                                    estimate_rate, table)
+    if law == LAW_BATISTA:
         tau_t, omega_g, q_t, z_t, V2, _, _, guarded = law_core(
-            d, rho, V.tup(v_r), vc_t, c_rate, c_accel, V.tup(omega), R_m,
-            (X[13], X[14], X[15]), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), cfg.gains,
-            cfg.veh_law, V.tup(accel), s.use_accel, guard)
+            d, rho, v_r, vc_t, c_rate, c_accel, omega, R_m,
+            (X[13], X[14], X[15]), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), gains,
+            veh_law, accel, s.use_accel, guard)
         d2 = rotate_tuple(V.scale(T, omega_g), (X[13], X[14], X[15]))  # exp(S(ω_g) T) d2
         X[13], X[14], X[15] = d2[0], d2[1], d2[2]
     else:  # a baseline on the same e_use; z carries its own errors, q_ref is left as is
-        tau_t, z_t = baseline_step(cfg.law, V.tup(e_use), V.tup(v_r), V.tup(omega), R_m, T,
-                                   cfg.baseline, law_state, s)
+        tau_t, z_t = baseline_step(law, e_use, v_r, omega, R_m, T, baseline,
+                                   law_state, s)
         q_t = (q_ref[0], q_ref[1], q_ref[2], q_ref[3])
         V2 = 0.0
         guarded = False
@@ -568,14 +571,18 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_sta
         q_ref[i] = q_t[i]
     for i in range(8):
         z_out[i] = z_t[i]
-    keep_belief(aux, e_use, fresh, guarded, vc_t, cfg.gains)
+    keep_belief(aux, e_use, fresh, guarded, vc_t, gains)
     flags = saturate_inplace(tau, s)
-    if fresh and cfg.current_mode == CURRENT_OBSERVER:
-        X[16:22] = observer_step(X[16:22], e_use, v_r, omega, cfg.k_obs, T)
+    if fresh and current_mode == CURRENT_OBSERVER:
+        a, b = observer_step_t((X[16], X[17], X[18]), (X[19], X[20], X[21]), e_use, v_r, omega,
+                               k_obs, T)
     elif fresh:
-        X[16:22] = predict_step(e_use, v_r, omega, v_c, T)
+        a, b = predict_step_t(e_use, v_c, v_r, omega, T)
     else:
-        X[16:22] = predict_step(X[16:22], v_r, omega, v_c, T)
+        a, b = predict_step_t((X[16], X[17], X[18]), v_c, v_r, omega, T)
+    for i in range(3):
+        X[16 + i] = a[i]
+        X[19 + i] = b[i]
     for i in range(4):
         if flags[i]:
             metrics[M_SAT + i] += T
@@ -585,13 +592,16 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, cfg, rng, law_sta
 
 
 @njit_inline
-def ping(t, X, link, metrics, target, s, usbl, ut, rng):
+def ping(t, X, link, metrics, target, s, usbl, ut, rng, times):
     """Interrogate the transponder: a dropout, or a fix now (no latency) or a reply expected
-    after the two-way travel time. (``s``: sensors; ``usbl``/``ut``: assumed and true array.)"""
+    after the two-way travel time. (``s``: sensors; ``usbl``/``ut``: assumed and true array;
+    ``times``: scratch for the receivers' times of arrival.)"""
     if link[0] > 0.5:  # still waiting for the last reply: the transceiver does not re-ping
         return
     metrics[M_PINGS] += 1
-    rho_true = norm3(true_position_body(X, target) - ut.mount)
+    e = true_position_body_t(X, target)
+    m = ut.mount
+    rho_true = norm3((e[0] - m[0], e[1] - m[1], e[2] - m[2]))
     p = s.p_drop + s.p_drop_per_m * rho_true
     if p > 0.0 and rng.random() < p:
         metrics[M_DROPPED] += 1
@@ -602,17 +612,17 @@ def ping(t, X, link, metrics, target, s, usbl, ut, rng):
         link[2] = t + 2.0 * rho_true / ut.sound_speed
         link[3] = rho_true
     else:
-        deliver(t, X, -1.0, link, metrics, target, s, usbl, ut, rng)
+        deliver(t, X, -1.0, link, metrics, target, s, usbl, ut, rng, times)
 
 
 @njit_inline
-def deliver(t, X, rho_ping, link, metrics, target, s, usbl, ut, rng):
+def deliver(t, X, rho_ping, link, metrics, target, s, usbl, ut, rng, times):
     """A reply has arrived: make the fix and keep it for the next control instant."""
-    e_fix, outlier = usbl_fix(X, rho_ping, target, s, usbl, ut, rng)
+    e_fix, outlier = usbl_fix_into(X, rho_ping, target, s, usbl, ut, rng, times)
     link[0] = 0.0
     link[4] = 1.0
     link[5] = t
-    link[6:9] = e_fix
+    link[6], link[7], link[8] = e_fix[0], e_fix[1], e_fix[2]
     link[9] = 1.0 if outlier else 0.0
     if outlier:
         metrics[M_OUTLIERS] += 1
@@ -736,89 +746,3 @@ def advance_continuous(st, cfg, log, step_end):
         if step >= step_end:  # the slice ends; the next one starts at this step
             counters[C_STEP] = step
             return row
-
-
-@njit
-def advance_sampled(st, cfg, log, rng, step_end):
-    """As on a vehicle: pings and fixes, the law at every control instant with its command
-    held over the plant steps between; from the state's step up to ``step_end`` (or the
-    run's end). Writes log rows from row 0 of ``log``; returns the rows written."""
-    X, q_ref, metrics, link, tau, aux = st.X, st.q_ref, st.metrics, st.link, st.tau, st.aux
-    row = 0
-    step = st.counters[C_STEP]
-    work = np.empty((5, N_PLANT))
-    vc = np.empty(3)
-    x = X[0:13]  # a view: the plant part of X, stepped in place
-    ping_steps = cfg.sensors.ping_steps if cfg.sensors.ping_steps > 0 else cfg.control_steps
-    control_steps, dt, table, veh = cfg.control_steps, cfg.dt, cfg.current_table, cfg.veh_plant
-    n_steps, log_every = cfg.n_steps, cfg.log_every
-    stop_radius, stop_confirmations = cfg.stop_radius, cfg.stop_confirmations
-    target, sensors, usbl, usbl_true = cfg.target, cfg.sensors, cfg.usbl, cfg.usbl_true
-    path = aux[A_PATH]
-    constant_current = table.shape[0] == 1
-    current_into(0.0, table, vc)
-    full = cfg.plant_model == PLANT_FULL
-    fins_on = cfg.act.model == ACT_FINS
-    # full plant: the applied τ (plant_full.allocate), fin angles (rad) and their commands
-    tau6, fins, fin_cmd = st.act[0:6], st.act[6:10], st.act[10:14]
-    scratch = np.empty(N_SCRATCH)
-    done = False
-    status = TIME_OUT
-    while True:
-        t = step * dt
-        if link[0] > 0.5 and t >= link[2]:
-            deliver(t, X, link[3], link, metrics, target, sensors, usbl, usbl_true, rng)
-        if step % ping_steps == 0:
-            ping(t, X, link, metrics, target, sensors, usbl, usbl_true, rng)
-        if step % control_steps == 0:
-            V2, rho = control_instant(t, X, q_ref, tau, link, metrics, aux, cfg, rng,
-                                      st.law_state, st.z)  # tau, q_ref, z in place
-            if full:
-                allocate(tau, x[7], cfg.act, tau6, fin_cmd)
-            aux[A_V2] = V2
-            aux[A_RHO] = rho
-            # the state only matters to the law at its instants: check it there
-            done, status = termination(step, t, X, rho, V2, stop_radius, stop_confirmations,
-                                   n_steps, st.counters, metrics)
-            for i in range(4):
-                a = abs(tau[i])
-                if a > metrics[M_PEAK + i]:
-                    metrics[M_PEAK + i] = a
-        if step >= n_steps:
-            done = True
-        if (step % log_every == 0 or done) and row < log.shape[0]:
-            log_actuators(st, cfg.plant_model, cfg.act.model, cfg.full)
-            write_row(log, row, t, st, target, table, cfg.current_mode)
-            row += 1
-        if done:
-            aux[A_PATH] = path
-            metrics[M_PATH] = path
-            st.counters[C_STEP] = step
-            st.counters[C_STATUS] = status
-            return row
-        p0, p1, p2 = x[0], x[1], x[2]
-        if not constant_current:
-            current_step_mean(t, dt, table, vc)
-        if full:
-            rk4_full_inplace(x, tau6, fins, fins_on, dt, cfg.full, vc, work, scratch)
-            if fins_on:
-                move_fins(fins, fin_cmd, dt, cfg.act)
-        else:
-            rk4_plant_inplace(x, tau, dt, veh, vc, work)
-        path += np.sqrt((x[0] - p0) ** 2 + (x[1] - p1) ** 2 + (x[2] - p2) ** 2)
-        for i in range(4):
-            metrics[M_EFFORT + i] += tau[i] * tau[i] * dt
-        step += 1
-        if step >= step_end:  # the slice ends; the next one starts at this step
-            aux[A_PATH] = path
-            metrics[M_PATH] = path
-            st.counters[C_STEP] = step
-            return row
-
-
-def advance(st, cfg, log, rng, step_end):
-    """Advance the run of ``cfg.mode`` (each mode is its own compiled kernel, so a run
-    compiles only what it uses) up to ``step_end``; returns the log rows written."""
-    if cfg.mode == CONTINUOUS:
-        return advance_continuous(st, cfg, log, step_end)
-    return advance_sampled(st, cfg, log, rng, step_end)

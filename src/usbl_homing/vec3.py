@@ -83,3 +83,15 @@ def mtv(A, x):
 @njit
 def row(A, i):
     return (A[i, 0], A[i, 1], A[i, 2])
+
+
+@njit
+def rk4_combine(a, b, ka1, kb1, ka2, kb2, ka3, kb3, ka4, kb4, dt):
+    """a + dt/6 (k1 + 2 k2 + 2 k3 + k4), and the same for b (tuples)."""
+    c = dt / 6.0
+    return ((a[0] + c * (ka1[0] + 2.0 * ka2[0] + 2.0 * ka3[0] + ka4[0]),
+             a[1] + c * (ka1[1] + 2.0 * ka2[1] + 2.0 * ka3[1] + ka4[1]),
+             a[2] + c * (ka1[2] + 2.0 * ka2[2] + 2.0 * ka3[2] + ka4[2])),
+            (b[0] + c * (kb1[0] + 2.0 * kb2[0] + 2.0 * kb3[0] + kb4[0]),
+             b[1] + c * (kb1[1] + 2.0 * kb2[1] + 2.0 * kb3[1] + kb4[1]),
+             b[2] + c * (kb1[2] + 2.0 * kb2[2] + 2.0 * kb3[2] + kb4[2])))

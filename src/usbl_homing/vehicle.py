@@ -22,8 +22,12 @@ N_PLANT = 13
 
 # The arrays the compiled kernels take (a namedtuple is a numba-friendly record).
 VehicleArrays = namedtuple(
-    "VehicleArrays", ["M", "Minv", "J", "Jinv", "lin", "quad", "r_B", "W", "B"]
-)
+    "VehicleArrays", ["M", "Minv", "J", "Jinv", "lin", "quad", "r_B", "W", "B", "flat"]
+)  # flat: the same parameters in one vector (PARAMS_* offsets), as the plant's rates read them
+
+# Offsets of the parameters in VehicleArrays.flat (3x3 matrices row-major).
+P_M, P_MINV, P_J, P_JINV, P_LIN, P_QUAD, P_RB, P_W, P_B = 0, 9, 18, 27, 36, 42, 48, 51, 52
+N_PARAMS = 53
 
 
 class ParameterError(ValueError):
@@ -125,12 +129,12 @@ class Vehicle:
         return float(r)
 
     def arrays(self):
-        return VehicleArrays(
-            M=self.M.copy(), Minv=np.linalg.inv(self.M), J=self.J.copy(),
-            Jinv=np.linalg.inv(self.J), lin=self.linear_damping.copy(),
-            quad=self.quadratic_damping.copy(), r_B=self.r_B.copy(),
-            W=self.weight_N, B=self.buoyancy_N,
-        )
+        M, Minv, J, Jinv = self.M.copy(), np.linalg.inv(self.M), self.J.copy(), np.linalg.inv(self.J)
+        lin, quad, r_B = self.linear_damping.copy(), self.quadratic_damping.copy(), self.r_B.copy()
+        flat = np.concatenate([M.ravel(), Minv.ravel(), J.ravel(), Jinv.ravel(), lin, quad, r_B,
+                               [self.weight_N, self.buoyancy_N]]).astype(float)
+        return VehicleArrays(M=M, Minv=Minv, J=J, Jinv=Jinv, lin=lin, quad=quad, r_B=r_B,
+                             W=self.weight_N, B=self.buoyancy_N, flat=flat)
 
     def perturbed(self, factors_M, factors_J, factors_lin, factors_quad):
         """A copy with M, J (diagonal entries) and damping scaled by the given factors."""
@@ -195,13 +199,16 @@ def angular_acceleration(R, v_r, omega, tau_pqr, veh):
 
 
 @njit_inline
-def kinematics_into(x, current_ned, out):
+def kinematics_at(xs, xo, vc, vo, out, oo, st):
     """ṗ = R v_r + v_c (eq. 1 with v = v_r + Rᵀv_c) and q̇ = ½ q ⊗ [0, ω] into out[0:7], from
-    the plant state x; returns Rᵀ e3 = (R20, R21, R22), the NED down axis in the body, for
-    the restoring terms. Shared by every plant model; inlined into them."""
-    qw, qx, qy, qz = x[3], x[4], x[5], x[6]
-    u, v, w = x[7], x[8], x[9]
-    p, q, r = x[10], x[11], x[12]
+    the plant state; returns Rᵀ e3 = (R20, R21, R22), the NED down axis in the body, for the
+    restoring terms. Strided access (``_at``): row r of the state is ``xs[xo + r st]``, of
+    the current ``vc[vo + r st]``, of the output ``out[oo + r st]``; st = 1 for one vehicle's
+    vectors, the lane count for a block of vehicles (lanes.py), where the loop over lanes
+    compiles to SIMD. Shared by every plant model; inlined into them."""
+    qw, qx, qy, qz = xs[xo + 3 * st], xs[xo + 4 * st], xs[xo + 5 * st], xs[xo + 6 * st]
+    u, v, w = xs[xo + 7 * st], xs[xo + 8 * st], xs[xo + 9 * st]
+    p, q, r = xs[xo + 10 * st], xs[xo + 11 * st], xs[xo + 12 * st]
     # R(q), body to NED
     R00 = 1.0 - 2.0 * (qy * qy + qz * qz)
     R01 = 2.0 * (qx * qy - qw * qz)
@@ -212,62 +219,81 @@ def kinematics_into(x, current_ned, out):
     R20 = 2.0 * (qx * qz - qw * qy)
     R21 = 2.0 * (qy * qz + qw * qx)
     R22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-    out[0] = R00 * u + R01 * v + R02 * w + current_ned[0]
-    out[1] = R10 * u + R11 * v + R12 * w + current_ned[1]
-    out[2] = R20 * u + R21 * v + R22 * w + current_ned[2]
-    out[3] = 0.5 * (-qx * p - qy * q - qz * r)
-    out[4] = 0.5 * (qw * p + qy * r - qz * q)
-    out[5] = 0.5 * (qw * q - qx * r + qz * p)
-    out[6] = 0.5 * (qw * r + qx * q - qy * p)
+    out[oo] = R00 * u + R01 * v + R02 * w + vc[vo]
+    out[oo + st] = R10 * u + R11 * v + R12 * w + vc[vo + st]
+    out[oo + 2 * st] = R20 * u + R21 * v + R22 * w + vc[vo + 2 * st]
+    out[oo + 3 * st] = 0.5 * (-qx * p - qy * q - qz * r)
+    out[oo + 4 * st] = 0.5 * (qw * p + qy * r - qz * q)
+    out[oo + 5 * st] = 0.5 * (qw * q - qx * r + qz * p)
+    out[oo + 6 * st] = 0.5 * (qw * r + qx * q - qy * p)
     return R20, R21, R22
 
 
 @njit_inline
-def plant_rates(x, tau, M, a, J, b, lin, quad, r_B, W, B, current_ned, out):
-    """ẋ of the plant into ``out`` (13), without allocating: ṗ = R v_r + v_c (eq. 1 with
-    v = v_r + Rᵀv_c), q̇ = ½ q ⊗ [0, ω], and the dynamics (2)/(17) written out in scalars
-    (the hot loop's version of ``linear_acceleration`` / ``angular_acceleration``; a test
-    checks that they agree). ``tau = [τ_u, τ_p, τ_q, τ_r]``; ``a``, ``b``: M⁻¹, J⁻¹.
-    Inlined into its callers (see ``_jit.njit_inline``)."""
-    u, v, w = x[7], x[8], x[9]
-    p, q, r = x[10], x[11], x[12]
-    R20, R21, R22 = kinematics_into(x, current_ned, out)
-    Mu = M[0, 0] * u + M[0, 1] * v + M[0, 2] * w
-    Mv = M[1, 0] * u + M[1, 1] * v + M[1, 2] * w
-    Mw = M[2, 0] * u + M[2, 1] * v + M[2, 2] * w
-    Jp = J[0, 0] * p + J[0, 1] * q + J[0, 2] * r
-    Jq = J[1, 0] * p + J[1, 1] * q + J[1, 2] * r
-    Jr = J[2, 0] * p + J[2, 1] * q + J[2, 2] * r
+def kinematics_into(x, current_ned, out):
+    """``kinematics_at`` on one vehicle's vectors x (13), current (3), out."""
+    return kinematics_at(x, 0, current_ned, 0, out, 0, 1)
+
+
+@njit_inline
+def plant_rates_at(xs, xo, tau, to, vc, vo, P, po, out, oo, st):
+    """ẋ of the plant into ``out`` (13), without allocating: the kinematics
+    (``kinematics_at``) and the dynamics (2)/(17) written out in scalars (the hot loop's
+    version of ``linear_acceleration`` / ``angular_acceleration``; a test checks that they
+    agree). Strided access as in ``kinematics_at``: ``tau = [τ_u, τ_p, τ_q, τ_r]`` at
+    ``tau[to + r st]``, the parameters (VehicleArrays.flat layout, P_* offsets) at
+    ``P[po + r st]``. Inlined into its callers (see ``_jit.njit_inline``)."""
+    u, v, w = xs[xo + 7 * st], xs[xo + 8 * st], xs[xo + 9 * st]
+    p, q, r = xs[xo + 10 * st], xs[xo + 11 * st], xs[xo + 12 * st]
+    R20, R21, R22 = kinematics_at(xs, xo, vc, vo, out, oo, st)
+    M = po + P_M * st
+    a = po + P_MINV * st
+    J = po + P_J * st
+    b = po + P_JINV * st
+    lin = po + P_LIN * st
+    quad = po + P_QUAD * st
+    rb = po + P_RB * st
+    Mu = P[M] * u + P[M + st] * v + P[M + 2 * st] * w
+    Mv = P[M + 3 * st] * u + P[M + 4 * st] * v + P[M + 5 * st] * w
+    Mw = P[M + 6 * st] * u + P[M + 7 * st] * v + P[M + 8 * st] * w
+    Jp = P[J] * p + P[J + st] * q + P[J + 2 * st] * r
+    Jq = P[J + 3 * st] * p + P[J + 4 * st] * q + P[J + 5 * st] * r
+    Jr = P[J + 6 * st] * p + P[J + 7 * st] * q + P[J + 8 * st] * r
     # g_v = (B - W) Rᵀ e3 and g_ω = S(r_B) Rᵀ [0, 0, B]: Rᵀ e3 = [R20, R21, R22]
-    gv = B - W
+    B = P[po + P_B * st]
+    gv = B - P[po + P_W * st]
     fb0, fb1, fb2 = B * R20, B * R21, B * R22
-    rb = r_B
+    rb0, rb1, rb2 = P[rb], P[rb + st], P[rb + 2 * st]
     # M v̇_r = -S(ω)M v_r - D_v v_r - g_v + b_v τ_u
-    f0 = -(q * Mw - r * Mv) - (lin[0] + quad[0] * abs(u)) * u - gv * R20 + tau[0]
-    f1 = -(r * Mu - p * Mw) - (lin[1] + quad[1] * abs(v)) * v - gv * R21
-    f2 = -(p * Mv - q * Mu) - (lin[2] + quad[2] * abs(w)) * w - gv * R22
-    out[7] = a[0, 0] * f0 + a[0, 1] * f1 + a[0, 2] * f2
-    out[8] = a[1, 0] * f0 + a[1, 1] * f1 + a[1, 2] * f2
-    out[9] = a[2, 0] * f0 + a[2, 1] * f1 + a[2, 2] * f2
+    f0 = -(q * Mw - r * Mv) - (P[lin] + P[quad] * abs(u)) * u - gv * R20 + tau[to]
+    f1 = -(r * Mu - p * Mw) - (P[lin + st] + P[quad + st] * abs(v)) * v - gv * R21
+    f2 = -(p * Mv - q * Mu) - (P[lin + 2 * st] + P[quad + 2 * st] * abs(w)) * w - gv * R22
+    out[oo + 7 * st] = P[a] * f0 + P[a + st] * f1 + P[a + 2 * st] * f2
+    out[oo + 8 * st] = P[a + 3 * st] * f0 + P[a + 4 * st] * f1 + P[a + 5 * st] * f2
+    out[oo + 9 * st] = P[a + 6 * st] * f0 + P[a + 7 * st] * f1 + P[a + 8 * st] * f2
     # J ω̇ = -S(v_r)M v_r - S(ω)J ω - D_ω ω - g_ω + u_ω
-    m0 = (-(v * Mw - w * Mv) - (q * Jr - r * Jq) - (lin[3] + quad[3] * abs(p)) * p
-          - (rb[1] * fb2 - rb[2] * fb1) + tau[1])
-    m1 = (-(w * Mu - u * Mw) - (r * Jp - p * Jr) - (lin[4] + quad[4] * abs(q)) * q
-          - (rb[2] * fb0 - rb[0] * fb2) + tau[2])
-    m2 = (-(u * Mv - v * Mu) - (p * Jq - q * Jp) - (lin[5] + quad[5] * abs(r)) * r
-          - (rb[0] * fb1 - rb[1] * fb0) + tau[3])
-    out[10] = b[0, 0] * m0 + b[0, 1] * m1 + b[0, 2] * m2
-    out[11] = b[1, 0] * m0 + b[1, 1] * m1 + b[1, 2] * m2
-    out[12] = b[2, 0] * m0 + b[2, 1] * m1 + b[2, 2] * m2
+    m0 = (-(v * Mw - w * Mv) - (q * Jr - r * Jq) - (P[lin + 3 * st] + P[quad + 3 * st] * abs(p))
+          * p - (rb1 * fb2 - rb2 * fb1) + tau[to + st])
+    m1 = (-(w * Mu - u * Mw) - (r * Jp - p * Jr) - (P[lin + 4 * st] + P[quad + 4 * st] * abs(q))
+          * q - (rb2 * fb0 - rb0 * fb2) + tau[to + 2 * st])
+    m2 = (-(u * Mv - v * Mu) - (p * Jq - q * Jp) - (P[lin + 5 * st] + P[quad + 5 * st] * abs(r))
+          * r - (rb0 * fb1 - rb1 * fb0) + tau[to + 3 * st])
+    out[oo + 10 * st] = P[b] * m0 + P[b + st] * m1 + P[b + 2 * st] * m2
+    out[oo + 11 * st] = P[b + 3 * st] * m0 + P[b + 4 * st] * m1 + P[b + 5 * st] * m2
+    out[oo + 12 * st] = P[b + 6 * st] * m0 + P[b + 7 * st] * m1 + P[b + 8 * st] * m2
 
 
+@njit_inline
+def plant_rates(x, tau, P, current_ned, out):
+    """``plant_rates_at`` on one vehicle's vectors: x (13), tau (4), P = VehicleArrays.flat,
+    the current (3) and out (13)."""
+    plant_rates_at(x, 0, tau, 0, current_ned, 0, P, 0, out, 0, 1)
 
 
 @njit
 def plant_derivative_into(x, tau, veh, current_ned, out):
     """``plant_rates`` with the parameters of a VehicleArrays record."""
-    plant_rates(x, tau, veh.M, veh.Minv, veh.J, veh.Jinv, veh.lin, veh.quad, veh.r_B, veh.W,
-                veh.B, current_ned, out)
+    plant_rates(x, tau, veh.flat, current_ned, out)
 
 
 @njit

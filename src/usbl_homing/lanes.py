@@ -1,0 +1,306 @@
+"""The sampled engine: many vehicles (lanes) stepped together in one compiled call.
+
+A batch holds up to LANES runs of one scenario (a campaign's chunk; a single run is a batch
+of one). Each lane keeps its own RunState rows, generator, current, plant vehicle, target
+and log region; what the runs share (sensors, array, gains, law, periods) is the one
+LoopConfig. Per plant step:
+
+1. lanes with something to do at this step (a reply arriving, a ping, a control instant, a
+   log row, the end) run it one by one: the same code as on a vehicle
+   (``simulation.control_instant``, ``ping``, ``deliver``, ``termination``, ``write_row``);
+2. the reduced plant of every lane still running takes one RK4 step in a structure-of-arrays
+   block (``rk4_lanes``): row r of lane j at ``S[r * LANES + j]``. LANES is a compile-time
+   constant, so the loop over lanes compiles to SIMD (4 doubles a vector on AVX2); the full
+   plant (plant_full) steps lane by lane.
+
+A lane that ends leaves the block: the last running lane moves into its slot, so the loop
+runs over running lanes only. Every lane does exactly the arithmetic a batch of one does, in
+the same order (vector and scalar instructions round alike; no fast-math), so run k of a
+campaign equals ``usbl-homing run --seed`` bit for bit (tests/test_lanes.py).
+"""
+
+from collections import namedtuple
+
+import numpy as np
+
+from ._jit import njit, njit_simd, quotient
+from .plant_full import ACT_FINS, N_SCRATCH, PLANT_FULL, allocate, move_fins, rk4_full_inplace
+from .sensors import M_EFFORT, M_PATH, M_PEAK
+from .simulation import (A_PATH, A_RHO, A_V2, C_STATUS, C_STEP, RUNNING, TIME_OUT,
+                         RunState, control_instant, current_into, current_step_mean, deliver,
+                         log_actuators, ping, termination, write_row)
+from .vehicle import N_PARAMS, N_PLANT, plant_rates_at
+
+LANES = 64  # lanes per block: the row stride of the block (a constant: the lane loop is SIMD)
+
+# Rows of a block (each LANES wide): plant state, RK4 stage state and sum, command, current
+# (the step's RK4 mean), vehicle parameters (VehicleArrays.flat), position before the step,
+# path length and effort (∫τ² dt per channel) so far.
+R_X, R_XT, R_ACC, R_TAU, R_VC, R_P = 0, 13, 26, 39, 43, 46
+R_OLD = R_P + N_PARAMS
+R_PATH = R_OLD + 3
+R_EFFORT = R_PATH + 1
+N_ROWS = R_EFFORT + 4
+
+Batch = namedtuple("Batch", [
+    "S",  # the block (N_ROWS * LANES)
+    "k",  # RK4 stage rates (N_PLANT * LANES)
+    "slot_lane",  # int64 (LANES): the lane in each slot; slots [0, n) run
+    "n_running",  # int64 (1)
+    "X", "q_ref", "metrics", "link", "tau", "z", "aux", "counters", "act", "law_state",
+    # RunState rows, one per lane
+    "target",  # (lanes, 3) NED
+    "tables",  # (lanes, rows, 13): each lane's current_pieces, padded with its last row
+    "table_rows",  # int64 (lanes)
+    "log_at", "log_cap", "log_rows", "log_every",  # int64 (lanes): each lane's log region
+])
+
+
+def new_batch(states, targets, tables, params, log_every, log_cap):
+    """A Batch of len(states) <= LANES lanes: RunStates at t0 (simulation.new_run_state),
+    targets, current tables (current_pieces), plant parameter vectors
+    (VehicleArrays.flat), log decimation and the rows each lane's log may hold."""
+    n = len(states)
+    if not 1 <= n <= LANES:
+        raise ValueError(f"a batch holds 1 to {LANES} runs, got {n}")
+    stack = {name: np.ascontiguousarray(np.stack([getattr(st, name) for st in states]))
+             for name in RunState._fields}
+    rows = max(t.shape[0] for t in tables)
+    padded = np.empty((n, rows, 13))
+    for i, t in enumerate(tables):
+        padded[i, :t.shape[0]] = t
+        padded[i, t.shape[0]:] = t[-1]
+    S = np.zeros(N_ROWS * LANES)
+    for j, st in enumerate(states):
+        for r in range(N_PLANT):
+            S[(R_X + r) * LANES + j] = st.X[r]
+        for r in range(N_PARAMS):
+            S[(R_P + r) * LANES + j] = params[j][r]
+        for r in range(4):
+            S[(R_EFFORT + r) * LANES + j] = st.metrics[M_EFFORT + r]
+        S[R_PATH * LANES + j] = st.aux[A_PATH]
+    cap = np.asarray(log_cap, dtype=np.int64)
+    return Batch(S=S, k=np.zeros(N_PLANT * LANES),
+                 slot_lane=np.arange(LANES, dtype=np.int64),
+                 n_running=np.array([n], dtype=np.int64),
+                 target=np.ascontiguousarray(np.stack(targets), dtype=float), tables=padded,
+                 table_rows=np.array([t.shape[0] for t in tables], dtype=np.int64),
+                 log_at=np.concatenate([[0], np.cumsum(cap)[:-1]]).astype(np.int64),
+                 log_cap=cap, log_rows=np.zeros(n, dtype=np.int64),
+                 log_every=np.asarray(log_every, dtype=np.int64), **stack)
+
+
+def lane_state(b, lane):
+    """Lane ``lane``'s RunState: views of the batch's rows."""
+    return RunState(X=b.X[lane], q_ref=b.q_ref[lane], metrics=b.metrics[lane],
+                    link=b.link[lane], tau=b.tau[lane], z=b.z[lane], aux=b.aux[lane],
+                    counters=b.counters[lane], act=b.act[lane], law_state=b.law_state[lane])
+
+
+@njit_simd
+def rk4_lanes(S, k, n, dt):
+    """One RK4 step of the reduced plant (vehicle.plant_rates_at, eqs. 1-2) for the lanes in
+    slots [0, n) of block S, with each lane's command and current held: the arithmetic of
+    ``simulation.rk4_plant_inplace``, lane-wise. Rates go to ``k``; every loop over lanes
+    reads S and writes one array, so it compiles to SIMD."""
+    L = LANES
+    for i in range(N_PLANT):
+        for j in range(n):
+            S[(R_XT + i) * L + j] = S[(R_X + i) * L + j]
+            S[(R_ACC + i) * L + j] = 0.0
+    for stage in range(4):  # k1 .. k4; acc = k1 + 2 k2 + 2 k3 + k4
+        for j in range(n):
+            plant_rates_at(S, R_XT * L + j, S, R_TAU * L + j, S, R_VC * L + j, S,
+                           R_P * L + j, k, j, L)
+        weight = 1.0 if (stage == 0 or stage == 3) else 2.0
+        h = 0.5 * dt if stage < 2 else dt
+        for i in range(N_PLANT):
+            for j in range(n):
+                S[(R_ACC + i) * L + j] += weight * k[i * L + j]
+                S[(R_XT + i) * L + j] = S[(R_X + i) * L + j] + h * k[i * L + j]
+    for i in range(N_PLANT):
+        for j in range(n):
+            S[(R_X + i) * L + j] += dt / 6.0 * S[(R_ACC + i) * L + j]
+    for j in range(n):
+        qn = np.sqrt(S[(R_X + 3) * L + j] * S[(R_X + 3) * L + j]
+                     + S[(R_X + 4) * L + j] * S[(R_X + 4) * L + j]
+                     + S[(R_X + 5) * L + j] * S[(R_X + 5) * L + j]
+                     + S[(R_X + 6) * L + j] * S[(R_X + 6) * L + j])
+        for i in range(3, 7):
+            S[(R_X + i) * L + j] = quotient(S[(R_X + i) * L + j], qn)
+
+
+@njit_simd
+def account_lanes(S, n, dt):
+    """Path length and effort ∫τ² dt over the step just taken, lane-wise."""
+    L = LANES
+    for j in range(n):
+        d0 = S[R_X * L + j] - S[R_OLD * L + j]
+        d1 = S[(R_X + 1) * L + j] - S[(R_OLD + 1) * L + j]
+        d2 = S[(R_X + 2) * L + j] - S[(R_OLD + 2) * L + j]
+        S[R_PATH * L + j] += np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    for i in range(4):
+        for j in range(n):
+            tau = S[(R_TAU + i) * L + j]
+            S[(R_EFFORT + i) * L + j] += tau * tau * dt
+
+
+@njit
+def _put_back(b, slot, lane):
+    """The block's sums of lane ``lane`` (in ``slot``) into its RunState rows."""
+    L = LANES
+    path = b.S[R_PATH * L + slot]
+    b.aux[lane, A_PATH] = path
+    b.metrics[lane, M_PATH] = path
+    for i in range(4):
+        b.metrics[lane, M_EFFORT + i] = b.S[(R_EFFORT + i) * L + slot]
+    for i in range(N_PLANT):
+        b.X[lane, i] = b.S[(R_X + i) * L + slot]
+
+
+@njit
+def advance_lanes(b, cfg, vehs, rngs, log, step_end):
+    """Advance every running lane of batch ``b`` from the batch's step up to ``step_end``
+    (or until all have ended): pings, fixes and the law at their instants, the command held
+    over the plant steps between, each lane's log rows into its region of ``log``. ``vehs``,
+    ``rngs``: typed lists of each lane's plant VehicleArrays and numpy Generator.
+    A lane has ended when its ``counters[C_STATUS] != RUNNING``."""
+    L = LANES
+    S, k, slot_lane = b.S, b.k, b.slot_lane
+    # the batch's arrays, unpacked once (each field read in the loop counts a reference)
+    bX, bq_ref, bmetrics, blink, btau, bz = b.X, b.q_ref, b.metrics, b.link, b.tau, b.z
+    baux, bcounters, bact, blaw = b.aux, b.counters, b.act, b.law_state
+    targets, tables, table_rows = b.target, b.tables, b.table_rows
+    log_at, log_cap, log_rows, log_every = b.log_at, b.log_cap, b.log_rows, b.log_every
+    n = b.n_running[0]
+    if n == 0:
+        return
+    step = b.counters[slot_lane[0], C_STEP]
+    dt, control_steps, n_steps = cfg.dt, cfg.control_steps, cfg.n_steps
+    sensors, usbl, usbl_true = cfg.sensors, cfg.usbl, cfg.usbl_true
+    ping_steps = sensors.ping_steps if sensors.ping_steps > 0 else control_steps
+    stop_radius, stop_confirmations = cfg.stop_radius, cfg.stop_confirmations
+    full = cfg.plant_model == PLANT_FULL
+    fins_on = cfg.act.model == ACT_FINS
+    T = control_steps * dt
+    current_mode, estimate_rate, law, k_obs = cfg.current_mode, cfg.estimate_rate, cfg.law, cfg.k_obs
+    gains, veh_law, baseline, sound_speed = cfg.gains, cfg.veh_law, cfg.baseline, usbl.sound_speed
+    plant_model, act_model, full_arrays, act_arrays = cfg.plant_model, cfg.act.model, cfg.full, cfg.act
+    R_m = np.empty((3, 3))
+    times = np.empty(usbl_true.receivers.shape[0])
+    work = np.empty((5, N_PLANT))
+    scratch = np.empty(N_SCRATCH)
+    vc = np.empty(3)
+    veh0 = vehs[0]  # the accelerometer alone reads a lane's own plant vehicle
+    constant_current = True
+    for j in range(n):
+        lane = slot_lane[j]
+        if table_rows[lane] > 1:
+            constant_current = False
+        else:  # held constant: the block's current rows once
+            current_into(0.0, tables[lane, :1], vc)
+            for i in range(3):
+                S[(R_VC + i) * L + j] = vc[i]
+    while True:
+        t = step * dt
+        at_control = step % control_steps == 0
+        common = at_control or step % ping_steps == 0 or step >= n_steps
+        j = n - 1
+        while j >= 0:  # downwards: a lane that ends takes the last slot's lane (already done)
+            lane = slot_lane[j]
+            if not (common or (blink[lane, 0] > 0.5 and t >= blink[lane, 2])
+                    or step % log_every[lane] == 0):
+                j -= 1
+                continue
+            link = blink[lane]
+            X, metrics, tau, aux = bX[lane], bmetrics[lane], btau[lane], baux[lane]
+            for i in range(N_PLANT):
+                X[i] = S[(R_X + i) * L + j]
+            rng = rngs[lane]
+            target = targets[lane]
+            table = tables[lane, :table_rows[lane]]
+            done = False
+            status = TIME_OUT
+            if link[0] > 0.5 and t >= link[2]:
+                deliver(t, X, link[3], link, metrics, target, sensors, usbl, usbl_true, rng,
+                        times)
+            if step % ping_steps == 0:
+                ping(t, X, link, metrics, target, sensors, usbl, usbl_true, rng, times)
+            if at_control:
+                V2, rho = control_instant(
+                    t, X, bq_ref[lane], tau, link, metrics, aux, table,
+                    vehs[lane] if sensors.use_accel else veh0, rng, blaw[lane], bz[lane], R_m,
+                    sensors, T, current_mode, estimate_rate, law, gains, veh_law, baseline,
+                    k_obs, sound_speed)
+                if full:
+                    act = bact[lane]
+                    allocate(tau, X[7], act_arrays, act[0:6], act[10:14])
+                aux[A_V2] = V2
+                aux[A_RHO] = rho
+                # the state only matters to the law at its instants: check it there
+                done, status = termination(step, t, X, rho, V2, stop_radius,
+                                           stop_confirmations, n_steps, bcounters[lane],
+                                           metrics)
+                for i in range(4):
+                    S[(R_TAU + i) * L + j] = tau[i]
+                    a = abs(tau[i])
+                    if a > metrics[M_PEAK + i]:
+                        metrics[M_PEAK + i] = a
+            if step >= n_steps:
+                done = True
+            if (step % log_every[lane] == 0 or done) and log_rows[lane] < log_cap[lane]:
+                st = RunState(X=X, q_ref=bq_ref[lane], metrics=metrics, link=link, tau=tau,
+                              z=bz[lane], aux=aux, counters=bcounters[lane],
+                              act=bact[lane], law_state=blaw[lane])
+                log_actuators(st, plant_model, act_model, full_arrays)
+                write_row(log, log_at[lane] + log_rows[lane], t, st, target, table,
+                          current_mode)
+                log_rows[lane] += 1
+            if done:
+                _put_back(b, j, lane)
+                bcounters[lane, C_STEP] = step
+                bcounters[lane, C_STATUS] = status
+                n -= 1
+                if j != n:  # the last running lane moves into this slot
+                    for r in range(N_ROWS):
+                        S[r * L + j] = S[r * L + n]
+                    slot_lane[j] = slot_lane[n]
+                    slot_lane[n] = lane
+            j -= 1
+        b.n_running[0] = n
+        if n == 0:
+            return
+        # one plant step for every running lane, the command held
+        for i in range(3):
+            for j in range(n):
+                S[(R_OLD + i) * L + j] = S[(R_X + i) * L + j]
+        if not constant_current:
+            for j in range(n):
+                lane = slot_lane[j]
+                current_step_mean(t, dt, tables[lane, :table_rows[lane]], vc)
+                for i in range(3):
+                    S[(R_VC + i) * L + j] = vc[i]
+        if full:
+            for j in range(n):
+                lane = slot_lane[j]
+                x = bX[lane, 0:N_PLANT]
+                act = bact[lane]
+                for i in range(N_PLANT):
+                    x[i] = S[(R_X + i) * L + j]
+                for i in range(3):
+                    vc[i] = S[(R_VC + i) * L + j]
+                rk4_full_inplace(x, act[0:6], act[6:10], fins_on, dt, full_arrays, vc, work,
+                                 scratch)
+                if fins_on:
+                    move_fins(act[6:10], act[10:14], dt, act_arrays)
+                for i in range(N_PLANT):
+                    S[(R_X + i) * L + j] = x[i]
+        else:
+            rk4_lanes(S, k, n, dt)
+        account_lanes(S, n, dt)
+        step += 1
+        if step >= step_end:  # the slice ends; the next one starts at this step
+            for j in range(n):
+                _put_back(b, j, slot_lane[j])
+                bcounters[slot_lane[j], C_STEP] = step
+            return
