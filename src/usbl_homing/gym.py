@@ -141,12 +141,13 @@ class HomingEnv(gymnasium.Env):
         """The USBL link at this plant step, as the simulator's sampled loop does it."""
         t = self.step_index * self.cfg.dt
         c, link = self.cfg, self.link
+        times = np.empty(c.usbl_true.receivers.shape[0])  # scratch: times of arrival
         if link[0] > 0.5 and t >= link[2]:
             deliver(t, self.x, link[3], link, self.metrics, c.target, c.sensors, c.usbl,
-                    c.usbl_true, self.rng)
+                    c.usbl_true, self.rng, times)
         if self.step_index % self.ping_steps == 0:
             ping(t, self.x, link, self.metrics, c.target, c.sensors, c.usbl, c.usbl_true,
-                 self.rng)
+                 self.rng, times)
 
     def _observe(self):
         c, s = self.cfg, self.cfg.sensors
