@@ -4,7 +4,8 @@ printed first).
 
     python benchmarks/bench.py [--runs 1000] [--workers 2] [--quick]
 
-1. a campaign of N paper-3 runs on W local workers: wall time (goal: 1000 runs <= 3 s);
+1. a campaign of N paper-3 runs on W local workers: wall time (goal: 1000 runs <= 3 s), and
+   on one thread, 64 runs as one batch of lanes against the same runs one at a time;
 2. paper-1 in continuous mode, compiled: plant steps per second (goal >= 1e6);
 3. the README's first command in a fresh environment (an empty numba cache, compile
    included) against a later process that loads the cache (goal <= 10 s);
@@ -37,6 +38,24 @@ for _ in range(int(sys.argv[3])):
     wall = time.perf_counter() - t
     best = wall if best is None else min(best, wall)
 print(json.dumps({"steps": traj.steps, "wall": best}))
+"""
+
+LANES_CHILD = r"""
+import json, time
+from usbl_homing.scenario import load_scenario
+from usbl_homing.runner import simulate, simulate_batch
+from usbl_homing.campaign import run_seed
+sc = load_scenario("paper-3")
+seeds = [run_seed(1, k) for k in range(64)]
+simulate_batch(sc, seeds[:2], [10 ** 12] * 2)  # compile or load the cache
+t = time.perf_counter()
+batch = simulate_batch(sc, seeds, [10 ** 12] * 64)
+tb = time.perf_counter() - t
+t = time.perf_counter()
+for s in seeds:
+    simulate(sc, seed=s, log_every=10 ** 12)
+ts = time.perf_counter() - t
+print(json.dumps({"batch": tb, "single": ts, "steps": sum(x.steps for x in batch)}))
 """
 
 FIRST = r"""
@@ -106,6 +125,13 @@ def main():
     print(f"[1] {runs} paper-3 runs on {args.workers} workers: {wall:.1f} s wall "
           f"({steps / wall:,.0f} vehicle-steps/s); per 1000 runs {per_1000:.1f} s against the "
           f"goal 3 s: {per_1000 / 3:.1f}x too slow, {verdict(per_1000 <= 3)}")
+
+    lanes = json.loads(subprocess.run([sys.executable, "-c", LANES_CHILD], env=env,
+                                      capture_output=True, text=True,
+                                      check=True).stdout.strip().splitlines()[-1])
+    print(f"[1b] one thread, 64 paper-3 runs: one batch of 64 lanes {lanes['batch']:.2f} s, "
+          f"one run at a time {lanes['single']:.2f} s: batching {lanes['single'] / lanes['batch']:.2f}x "
+          f"({lanes['steps'] / lanes['batch']:,.0f} vehicle-steps/s per thread)")
 
     cont = child(env, "paper-1", "full", repeat=3)
     rate = cont["steps"] / cont["wall"]
