@@ -126,3 +126,14 @@ def test_uncompiled_engine_runs_and_agrees():
     sc = paper3(3.0)
     compiled = np.array([t.final_state for t in simulate_batch(sc, [1, 2])])
     np.testing.assert_allclose(plain, compiled, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("law", ["pure-pursuit", "ilos", "alos"])
+def test_baseline_laws_run_in_lanes_as_alone(law):
+    d = tomllib.loads(preset_text("monte-carlo"))
+    d["simulation"]["t_max_s"] = 60.0
+    d["controller"]["law"] = law
+    sc = load_scenario(d)
+    seeds = [11, 12, 13]
+    for seed, traj in zip(seeds, simulate_batch(sc, seeds)):
+        same_run(simulate(sc, seed=seed), traj)
