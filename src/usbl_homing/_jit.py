@@ -20,6 +20,11 @@ njit_internal = numba.njit(cache=True, nogil=True, no_cpython_wrapper=True,
                            no_cfunc_wrapper=True)
 
 
+# NumPy's error model (x / 0 is ±inf or nan, no ZeroDivisionError check): loops without
+# that branch compile to SIMD (lanes.py).
+njit_simd = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy", no_cpython_wrapper=True,
             no_cfunc_wrapper=True)
 def quotient(a, b):
