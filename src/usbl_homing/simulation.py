@@ -292,18 +292,19 @@ def evaluate_into(t, X, q_ref, cfg, out, R, times, fw):
     if cfg.plant_model == PLANT_FULL:
         return evaluate_fields(t, X, q_ref, cfg.target, cfg.usbl, cfg.current_table,
                                cfg.current_mode, cfg.estimate_rate, cfg.k_obs, cfg.gains,
-                               cfg.veh_law, cfg.veh_plant, cfg.full, out, R, times, fw)
+                               cfg.veh_law, cfg.veh_plant.flat, cfg.full, out, R, times, fw)
     return evaluate_fields(t, X, q_ref, cfg.target, cfg.usbl, cfg.current_table,
                            cfg.current_mode, cfg.estimate_rate, cfg.k_obs, cfg.gains,
-                           cfg.veh_law, cfg.veh_plant, None, out, R, times, fw)
+                           cfg.veh_law, cfg.veh_plant.flat, None, out, R, times, fw)
 
 
 @njit_internal
 def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rate, k_obs, gains,
-                    veh_law, veh_plant, full, out, R, times, fw):
+                    veh_law, plant_params, full, out, R, times, fw):
     """``evaluate_into`` on the LoopConfig fields it uses (a LoopConfig passed in the hot loop
     costs the reference counts of its ~50 arrays); ``full``: the full plant's arrays, or None
-    for the reduced plant (``full_or_none``). One compiled function for the kernel's four
+    for the reduced plant (``full_or_none``); ``plant_params``: the plant's
+    VehicleArrays.flat (a record passed to a call is passed field by field). One compiled function for the kernel's four
     evaluations a step (inlined at its two call sites, it doubled the kernel's compile time);
     the kernel passes it ``borrowed`` arrays, so the call counts no references. Not inlined:
     numba decides ``full is None`` when compiling only on a function's own argument."""
@@ -318,7 +319,7 @@ def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rat
         gains, veh_law, (0.0, 0.0, 0.0), False, guard)
     vc = current_derivatives(t, table)[0]
     if full is None:
-        plant_derivative_into(X, tau, veh_plant, vc, out)  # fills out[0:13]
+        plant_rates(X, tau, plant_params, vc, out)  # fills out[0:13]
     else:  # ideal actuators (fins need the sampled loop)
         fw[F_TAU6] = tau[0]
         fw[F_TAU6 + 1] = 0.0
@@ -367,16 +368,16 @@ def rk4_closed_loop_inplace(t, X, q_ref, dt, cfg, w):
     if cfg.plant_model == PLANT_FULL:
         rk4_step_fields(t, X, q_ref, dt, cfg.target, cfg.usbl, cfg.current_table,
                         cfg.current_mode, cfg.estimate_rate, cfg.k_obs, cfg.gains, cfg.veh_law,
-                        cfg.veh_plant, cfg.full, w)
+                        cfg.veh_plant.flat, cfg.full, w)
     else:
         rk4_step_fields(t, X, q_ref, dt, cfg.target, cfg.usbl, cfg.current_table,
                         cfg.current_mode, cfg.estimate_rate, cfg.k_obs, cfg.gains, cfg.veh_law,
-                        cfg.veh_plant, None, w)
+                        cfg.veh_plant.flat, None, w)
 
 
 @njit_inline
 def rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate_rate, k_obs,
-                    gains, veh_law, veh_plant, full, w):
+                    gains, veh_law, plant_params, full, w):
     """One RK4 step of the whole continuous loop, in place, with ``w.k1`` = Ẋ at (t, X)
     already evaluated (``evaluate_fields``); ``w``: the run's ContinuousWork, so nothing is
     allocated. X += dt/6 (k1 + 2 k2 + 2 k3 + k4), then the quaternion renormalised."""
@@ -387,8 +388,8 @@ def rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate
         xt[i] = X[i] + h * k1[i]
     for stage in range(3):  # k2, k3, k4
         evaluate_fields(t + dt if stage == 2 else t + h, xt, q_ref, target, usbl, table,
-                        current_mode, estimate_rate, k_obs, gains, veh_law, veh_plant, full, k,
-                        R, times, fw)
+                        current_mode, estimate_rate, k_obs, gains, veh_law, plant_params, full,
+                        k, R, times, fw)
         if stage < 2:
             ahead = h if stage == 0 else dt
             for i in range(N_STATE):
@@ -723,11 +724,11 @@ def new_run_state(X0, q_ref0):
                     law_state=np.zeros(N_BASELINE_STATE))
 
 
-# The LoopConfig fields the continuous kernel uses: its compiled entry unboxes these ~25
-# arrays instead of the LoopConfig's ~50 (compile time, and Python's dispatch of each slice).
+# The LoopConfig fields the continuous kernel uses (plant_params: veh_plant.flat): its
+# compiled entry unboxes these ~20 arrays instead of the LoopConfig's ~50 (compile time, and Python's dispatch of each slice).
 ContinuousConfig = namedtuple("ContinuousConfig", [
     "target", "usbl", "current_table", "current_mode", "estimate_rate", "k_obs", "gains",
-    "veh_law", "veh_plant", "act_model", "dt", "log_every", "n_steps", "stop_radius",
+    "veh_law", "plant_params", "act_model", "dt", "log_every", "n_steps", "stop_radius",
     "stop_confirmations"])
 
 
@@ -736,9 +737,9 @@ def continuous_config(cfg):
     return ContinuousConfig(
         target=cfg.target, usbl=cfg.usbl, current_table=cfg.current_table,
         current_mode=cfg.current_mode, estimate_rate=cfg.estimate_rate, k_obs=cfg.k_obs,
-        gains=cfg.gains, veh_law=cfg.veh_law, veh_plant=cfg.veh_plant, act_model=cfg.act.model,
-        dt=cfg.dt, log_every=cfg.log_every, n_steps=cfg.n_steps, stop_radius=cfg.stop_radius,
-        stop_confirmations=cfg.stop_confirmations)
+        gains=cfg.gains, veh_law=cfg.veh_law, plant_params=cfg.veh_plant.flat,
+        act_model=cfg.act.model, dt=cfg.dt, log_every=cfg.log_every, n_steps=cfg.n_steps,
+        stop_radius=cfg.stop_radius, stop_confirmations=cfg.stop_confirmations)
 
 
 def advance_continuous(st, cfg, log, step_end):
@@ -777,12 +778,12 @@ def continuous_kernel(st, cc, log, step_end, full):
     # the fields the loop uses, unpacked once (see ``evaluate_fields``)
     target, usbl, table, current_mode = cfg.target, cfg.usbl, cfg.current_table, cfg.current_mode
     estimate_rate, k_obs, gains, veh_law = cfg.estimate_rate, cfg.k_obs, cfg.gains, cfg.veh_law
-    veh_plant, act_model = cfg.veh_plant, cfg.act_model
+    plant_params, act_model = cfg.plant_params, cfg.act_model
     while True:
         t = step * dt
         tau, q, z, V2, rho, e, guarded, v_c = evaluate_fields(
             t, X, q_ref, target, usbl, table, current_mode, estimate_rate, k_obs, gains,
-            veh_law, veh_plant, full_arrays, w.k1, w.R, w.times, w.full)
+            veh_law, plant_params, full_arrays, w.k1, w.R, w.times, w.full)
         for i in range(4):
             q_ref[i] = q[i]
             tau_held[i] = tau[i]
@@ -808,7 +809,7 @@ def continuous_kernel(st, cc, log, step_end, full):
             break
         p_old[0], p_old[1], p_old[2] = X[0], X[1], X[2]
         rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate_rate,
-                        k_obs, gains, veh_law, veh_plant, full_arrays, w)
+                        k_obs, gains, veh_law, plant_params, full_arrays, w)
         account(X, p_old, tau_held, dt, metrics)
         step += 1
         if step >= step_end:  # the slice ends; the next one starts at this step
