@@ -1,0 +1,116 @@
+"""The continuous kernel's machinery (issue 10, continuous mode and first run): views that
+own no reference (``_jit.borrowed``), the plant specialisation, the current's segment
+search, slicing, and the uncompiled path against the compiled one."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+
+import numba
+import numpy as np
+import pytest
+
+from usbl_homing._jit import borrowed
+from usbl_homing.plant_full import PLANT_FULL
+from usbl_homing.runner import loop_config, simulate
+from usbl_homing.scenario import load_scenario
+from usbl_homing.simulation import (ContinuousConfig, current_derivatives, current_pieces,
+                                    full_or_none, continuous_config)
+from usbl_homing.vehicle import VehicleArrays
+
+
+@numba.njit
+def _write_through_view(a, rec):
+    """Write through borrowed views of an array and of a record's arrays; return sums read
+    back through the views."""
+    b = borrowed(a)
+    r = borrowed(rec)
+    b[0] = 5.0
+    r.M[1, 1] = 7.0
+    r.lin[2] = -1.0
+    return b.sum(), r.M.sum() + r.lin.sum() + r.W + r.B
+
+
+def test_borrowed_views_share_memory_and_keep_values():
+    a = np.arange(4.0)
+    veh = load_scenario("paper-1").vehicle.arrays()
+    before = (veh.M.sum() - veh.M[1, 1] + 7.0) + (veh.lin.sum() - veh.lin[2] - 1.0)
+    s_a, s_rec = _write_through_view(a, veh)
+    assert a[0] == 5.0 and s_a == a.sum()  # the view is the array's memory
+    assert veh.M[1, 1] == 7.0 and veh.lin[2] == -1.0
+    assert s_rec == pytest.approx(before + veh.W + veh.B, rel=0, abs=1e-9)
+    assert isinstance(veh, VehicleArrays)
+
+
+def test_continuous_config_holds_the_loop_config_fields():
+    cfg = loop_config(load_scenario("paper-1"))
+    cc = continuous_config(cfg)
+    assert set(ContinuousConfig._fields) - {"plant_params", "act_model"} <= set(cfg._fields)
+    for name in ContinuousConfig._fields:
+        if name == "plant_params":
+            assert cc.plant_params is cfg.veh_plant.flat
+        elif name == "act_model":
+            assert cc.act_model == cfg.act.model
+        else:
+            assert getattr(cc, name) is getattr(cfg, name)
+    assert full_or_none(cfg) is None  # the reduced plant: the full one is not compiled
+    assert full_or_none(cfg._replace(plant_model=PLANT_FULL)) is cfg.full
+
+
+def test_current_segment_is_numpys_searchsorted():
+    """The bisection picks the segment np.searchsorted(side="right") - 1 picks: at the
+    samples (right-continuous), one ulp-ish either side, and at random instants."""
+    rng = np.random.default_rng(7)
+    for _ in range(60):
+        n = int(rng.integers(2, 25))
+        tk = np.cumsum(rng.uniform(0.05, 5.0, n))
+        table = current_pieces(np.column_stack([tk, rng.normal(size=(n, 3))]), "cubic")
+        ts = np.concatenate([tk, np.nextafter(tk, -np.inf), np.nextafter(tk, np.inf),
+                             rng.uniform(tk[0], tk[-1], 40)])
+        for t in ts[(ts >= tk[0]) & (ts < tk[-1])]:
+            k = np.searchsorted(table[:, 0], t, side="right") - 1
+            row, tau = table[k], t - table[k, 0]
+            c = current_derivatives(float(t), table)[0]
+            expect = [row[1 + i] + tau * (row[4 + i] + tau * (row[7 + i] + tau * row[10 + i]))
+                      for i in range(3)]
+            assert list(c) == expect
+
+
+def test_slices_do_not_change_a_continuous_run():
+    """A continuous run in one slice equals the same run in the runner's slices (the kernel's
+    state lives in RunState: the borrowed scratch is rebuilt each call)."""
+    from usbl_homing import simulation as S
+    from usbl_homing.runner import initial_state
+
+    sc = dataclasses.replace(load_scenario("paper-2"), t_max=40.0)
+    cfg = loop_config(sc)
+    logs = []
+    for slice_steps in (cfg.n_steps + 1, 997):
+        st = S.new_run_state(initial_state(sc, cfg), np.array([1.0, 0.0, 0.0, 0.0]))
+        log = np.empty((cfg.n_steps // cfg.log_every + 3, S.N_COLUMNS))
+        row = 0
+        while st.counters[S.C_STATUS] == S.RUNNING:
+            row += S.advance_continuous(st, cfg, log[row:], int(st.counters[S.C_STEP])
+                                        + slice_steps)
+        logs.append((log[:row].copy(), st.X.copy(), st.metrics.copy()))
+    for a, b in zip(logs[0], logs[1]):
+        assert np.array_equal(a, b)
+
+
+def test_uncompiled_continuous_run_equals_the_compiled_one():
+    """NUMBA_DISABLE_JIT=1 runs the same continuous kernel in plain Python (``borrowed`` is
+    the identity there): the same IEEE operations in the same order, the same log."""
+    code = ("import dataclasses, json; from usbl_homing.scenario import load_scenario;"
+            "from usbl_homing.runner import simulate;"
+            "t = simulate(dataclasses.replace(load_scenario('paper-1'), t_max=2.0));"
+            "print(json.dumps(t.data.tolist()))")
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    plain = np.array(json.loads(out.stdout.strip().splitlines()[-1]))
+    compiled = simulate(dataclasses.replace(load_scenario("paper-1"), t_max=2.0)).data
+    assert plain.shape == compiled.shape
+    assert np.array_equal(plain, compiled)
