@@ -304,8 +304,9 @@ def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rat
     """``evaluate_into`` on the LoopConfig fields it uses (a LoopConfig passed in the hot loop
     costs the reference counts of its ~50 arrays); ``full``: the full plant's arrays, or None
     for the reduced plant (``full_or_none``); ``plant_params``: the plant's
-    VehicleArrays.flat (a record passed to a call is passed field by field). One compiled function for the kernel's four
-    evaluations a step (inlined at its two call sites, it doubled the kernel's compile time);
+    VehicleArrays.flat (a record passed to a call is passed field by field). One compiled
+    function for the kernel's four evaluations a step (inlined at its two call sites, it
+    doubled the kernel's compile time);
     the kernel passes it ``borrowed`` arrays, so the call counts no references. Not inlined:
     numba decides ``full is None`` when compiling only on a function's own argument."""
     e, d, rho = sense_into(X, target, usbl, R, times)
@@ -724,22 +725,33 @@ def new_run_state(X0, q_ref0):
                     law_state=np.zeros(N_BASELINE_STATE))
 
 
-# The LoopConfig fields the continuous kernel uses (plant_params: veh_plant.flat): its
-# compiled entry unboxes these ~20 arrays instead of the LoopConfig's ~50 (compile time, and Python's dispatch of each slice).
+# The LoopConfig fields the continuous kernel uses (plant_params: veh_plant.flat; usbl and
+# veh_law as FixArrays and LawVehicle): its compiled entry unboxes these ~17 arrays instead of
+# the LoopConfig's ~50 (compile time, and Python's dispatch of each slice).
 ContinuousConfig = namedtuple("ContinuousConfig", [
     "target", "usbl", "current_table", "current_mode", "estimate_rate", "k_obs", "gains",
     "veh_law", "plant_params", "act_model", "dt", "log_every", "n_steps", "stop_radius",
     "stop_confirmations"])
 
 
+# The array fields the noise-free fix reads (``usbl.fix_from_geometry``): a record passed to a
+# call is passed field by field, so the continuous loop takes these 3 arrays, not UsblArrays' 6.
+FixArrays = namedtuple("FixArrays", ["receivers", "GB", "mount", "sound_speed", "model"])
+# Likewise the law's vehicle parameters that ``homing.law_core`` reads (6 arrays, not 8).
+LawVehicle = namedtuple("LawVehicle", ["M", "Minv", "J", "lin", "quad", "r_B", "W", "B"])
+
+
 def continuous_config(cfg):
-    """The ContinuousConfig of a LoopConfig."""
+    """The ContinuousConfig of a LoopConfig (views of its arrays, nothing copied)."""
+    u, law = cfg.usbl, cfg.veh_law
     return ContinuousConfig(
-        target=cfg.target, usbl=cfg.usbl, current_table=cfg.current_table,
-        current_mode=cfg.current_mode, estimate_rate=cfg.estimate_rate, k_obs=cfg.k_obs,
-        gains=cfg.gains, veh_law=cfg.veh_law, plant_params=cfg.veh_plant.flat,
-        act_model=cfg.act.model, dt=cfg.dt, log_every=cfg.log_every, n_steps=cfg.n_steps,
-        stop_radius=cfg.stop_radius, stop_confirmations=cfg.stop_confirmations)
+        target=cfg.target, usbl=FixArrays(u.receivers, u.GB, u.mount, u.sound_speed, u.model),
+        current_table=cfg.current_table, current_mode=cfg.current_mode,
+        estimate_rate=cfg.estimate_rate, k_obs=cfg.k_obs, gains=cfg.gains,
+        veh_law=LawVehicle(*(getattr(law, name) for name in LawVehicle._fields)),
+        plant_params=cfg.veh_plant.flat, act_model=cfg.act.model, dt=cfg.dt,
+        log_every=cfg.log_every, n_steps=cfg.n_steps, stop_radius=cfg.stop_radius,
+        stop_confirmations=cfg.stop_confirmations)
 
 
 def advance_continuous(st, cfg, log, step_end):
