@@ -1,6 +1,7 @@
 """Files of a run: run.csv (full double precision), summary.json."""
 
 import csv
+import importlib
 import json
 import os
 import tempfile
@@ -11,17 +12,125 @@ import numpy as np
 from .simulation import COLUMNS
 
 
-def write_csv(path, traj):
-    """One row per logged instant, a header row, every number round-trippable (%.17g)."""
-    np.savetxt(path, traj.data, delimiter=",", fmt="%.17g", header=",".join(COLUMNS),
-               comments="")
+# run.csv is written and read by the first of these that is installed (``engine="auto"``):
+# polars (the ``fast-csv`` extra, multithreaded), pyarrow, else numpy alone. Every engine
+# writes each double so that it parses back to the same double (polars and pyarrow: the
+# shortest such decimal; numpy: %.17g), nan as nan/NaN and -0.0 as -0 or -0.0, which all
+# three readers (and Python's float) read back; only a NaN's sign and payload are lost.
+CSV_ENGINES = ("polars", "pyarrow", "numpy")
+
+# Numbers formatted per chunk of rows: the writers copy one chunk at a time (never the whole
+# log, nor its whole text), so writing adds a few percent of a 1e6-row log to peak memory.
+CSV_CHUNK_VALUES = {"polars": 1 << 22, "pyarrow": 1 << 20, "numpy": 1 << 16}
 
 
-def read_csv(path):
-    """The columns of a run.csv as a dict name -> array."""
+def csv_engine(engine="auto"):
+    """The name of the library that writes and reads run.csv: ``engine`` itself if it is
+    installed, or with "auto" the first installed of CSV_ENGINES."""
+    if engine != "auto" and engine not in CSV_ENGINES:
+        raise ValueError(f"engine: must be 'auto' or one of {', '.join(CSV_ENGINES)}, "
+                         f"got {engine!r}")
+    for name in CSV_ENGINES if engine == "auto" else (engine,):
+        if name == "numpy":
+            return name
+        try:
+            importlib.import_module(name)
+            return name
+        except ImportError:
+            if engine != "auto":
+                raise ValueError(f"engine: {name} is not installed (pip install "
+                                 f"'usbl-homing[fast-csv]' brings polars), or use "
+                                 f"engine='auto'") from None
+    raise AssertionError("unreachable: numpy is always available")
+
+
+def write_csv(path, traj, engine="auto"):
+    """One row per logged instant under a header row of COLUMNS; every number written so that
+    it reads back bit for bit (see CSV_ENGINES). ``traj``: a Trajectory, or an array of
+    rows x len(COLUMNS). Written in chunks of rows (CSV_CHUNK_VALUES), by ``engine``
+    ("auto": polars if installed, else pyarrow, else numpy; ``csv_engine()`` names it). A
+    1e6-row log takes about 3 s with polars on 2 cores, about 18 s with numpy alone."""
+    data = np.asarray(getattr(traj, "data", traj), dtype=np.float64)
+    if data.ndim != 2 or data.shape[1] != len(COLUMNS):
+        raise ValueError(f"traj: the log must be rows x {len(COLUMNS)} columns (COLUMNS), "
+                         f"got shape {data.shape}")
+    engine = csv_engine(engine)
+    rows = max(1, CSV_CHUNK_VALUES[engine] // data.shape[1])
+    blocks = (data[i:i + rows] for i in range(0, data.shape[0], rows))
+    with open(path, "wb") as fh:
+        fh.write((",".join(COLUMNS) + "\n").encode())
+        {"polars": _write_polars, "pyarrow": _write_pyarrow, "numpy": _write_numpy}[engine](
+            fh, blocks)
+
+
+def _write_polars(fh, blocks):
+    import polars as pl
+
+    for block in blocks:  # polars formats one block on all cores
+        columns = np.ascontiguousarray(block.T)
+        pl.DataFrame(dict(zip(COLUMNS, columns))).write_csv(fh, include_header=False)
+
+
+def _write_pyarrow(fh, blocks):
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    import pyarrow as pa
+    import pyarrow.csv as pa_csv
+
+    options = pa_csv.WriteOptions(include_header=False)
+
+    def text(block):  # pyarrow's writer is single-threaded and releases the GIL
+        columns = np.ascontiguousarray(block.T)
+        sink = pa.BufferOutputStream()
+        pa_csv.write_csv(pa.table(list(columns), names=list(COLUMNS)), sink,
+                         write_options=options)
+        return sink.getvalue()
+
+    workers = os.cpu_count() or 1
+    with ThreadPoolExecutor(workers) as pool:
+        pending = deque()  # at most workers + 1 blocks in memory, written in order
+        for block in blocks:
+            pending.append(pool.submit(text, block))
+            if len(pending) > workers:
+                fh.write(pending.popleft().result())
+        while pending:
+            fh.write(pending.popleft().result())
+
+
+def _write_numpy(fh, blocks):
+    row = ",".join(["%.17g"] * len(COLUMNS))  # 17 significant digits round-trip a double
+    for block in blocks:
+        fh.write(("\n".join([row % tuple(r) for r in block.tolist()]) + "\n").encode())
+
+
+def read_csv(path, engine="auto"):
+    """The columns of a run.csv (any engine's, or an earlier version's) as a dict name ->
+    float64 array, read by ``engine`` as in write_csv."""
+    engine = csv_engine(engine)
     with open(path) as fh:
         header = fh.readline().strip().split(",")
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    if engine == "polars":
+        import polars as pl
+
+        frame = pl.read_csv(path, schema={name: pl.Float64 for name in header})
+        empty = [name for name, count in zip(header, frame.null_count().row(0)) if count]
+        if empty:
+            raise ValueError(f"{path}: empty cells in column {empty[0]}")
+        data = frame.to_numpy()
+    elif engine == "pyarrow":
+        import pyarrow as pa
+        import pyarrow.csv as pa_csv
+
+        table = pa_csv.read_csv(path, convert_options=pa_csv.ConvertOptions(
+            column_types={name: pa.float64() for name in header},
+            null_values=[""]))  # pyarrow would otherwise read NaN as a missing value
+        empty = [name for name, column in zip(header, table.columns) if column.null_count]
+        if empty:
+            raise ValueError(f"{path}: empty cells in column {empty[0]}")
+        data = np.column_stack([column.to_numpy() for column in table.columns])
+    else:
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     return {name: data[:, k] for k, name in enumerate(header)}
 
 
