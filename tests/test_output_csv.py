@@ -1,0 +1,145 @@
+"""run.csv: every engine writes each double so that it reads back bit for bit (checked
+against Python's own float parser and across engines), under the header COLUMNS, in chunks
+of rows."""
+
+import dataclasses
+import sys
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from usbl_homing import output
+from usbl_homing.output import CSV_ENGINES, csv_engine, read_csv, read_run, write_csv, write_npz
+from usbl_homing.runner import simulate
+from usbl_homing.scenario import load_scenario
+from usbl_homing.simulation import COLUMNS
+
+N_COLUMNS = len(COLUMNS)
+
+
+def installed(engine):
+    try:
+        return csv_engine(engine) == engine
+    except ValueError:
+        return False
+
+
+ENGINES = [pytest.param(e, marks=pytest.mark.skipif(not installed(e), reason=f"{e} missing"))
+           for e in CSV_ENGINES]
+
+
+def hard_log(rows=1500, seed=7):
+    """Doubles of every kind: uniform random bit patterns (all exponents, subnormals, NaNs
+    with payloads), magnitudes 1e-300..1e300, integers, ties of 17-digit rounding, powers of
+    two and ten and their neighbours, the extremes, signed zeros and infinities."""
+    rng = np.random.default_rng(seed)
+    bits = rng.integers(0, 2**64, size=(rows, N_COLUMNS), dtype=np.uint64).view(np.float64)
+    mags = np.sign(rng.standard_normal((rows, N_COLUMNS))) * 10.0 ** rng.uniform(
+        -300, 300, (rows, N_COLUMNS))
+    ints = rng.integers(-2**53, 2**53, size=(rows, N_COLUMNS)).astype(np.float64)
+    special = np.array([0.0, -0.0, np.nan, np.inf, -np.inf, 5e-324, -5e-324, 2.2250738585072014e-308,
+                        2.2250738585072009e-308, 1.7976931348623157e308, 1.0, -1.0, 0.1, 1e23,
+                        9007199254740993.0, 1 + 2.0**-17, 0.3, 1e16, 1e17, 123456789012345678.0])
+    edges = np.concatenate([special, 2.0 ** np.arange(-1074, 1024, 7.0),
+                            np.nextafter(10.0 ** np.arange(-307, 308, 3.0), 0),
+                            np.nextafter(10.0 ** np.arange(-307, 308, 3.0), np.inf)])
+    edges = np.resize(edges, (rows // 3, N_COLUMNS))
+    return np.concatenate([bits, mags, ints, edges])
+
+
+def same_doubles(a, b):
+    """Bit for bit, except that a NaN need only be read back as a NaN (text keeps no sign or
+    payload of a NaN)."""
+    a, b = np.asarray(a), np.asarray(b)
+    nan = np.isnan(a)
+    return (a.shape == b.shape and np.array_equal(nan, np.isnan(b))
+            and np.array_equal(a[~nan].view(np.uint64), b[~nan].view(np.uint64)))
+
+
+def as_rows(columns):
+    return np.column_stack([columns[name] for name in COLUMNS])
+
+
+@pytest.fixture(scope="module")
+def log():
+    return hard_log()
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_every_double_reads_back_bit_for_bit(engine, log, tmp_path):
+    path = tmp_path / "run.csv"
+    write_csv(path, log, engine=engine)
+    lines = path.read_text().splitlines()
+    assert lines[0] == ",".join(COLUMNS)
+    assert len(lines) == 1 + log.shape[0]
+    # Python's float() is an independent, correctly rounded parser
+    parsed = np.array([[float(cell) for cell in line.split(",")] for line in lines[1:]])
+    assert same_doubles(log, parsed)
+    assert np.array_equal(np.signbit(log[log == 0]), np.signbit(parsed[log == 0]))  # -0.0 kept
+    for reader in CSV_ENGINES:
+        if installed(reader):
+            columns = read_csv(path, engine=reader)
+            assert list(columns) == list(COLUMNS)
+            assert same_doubles(log, as_rows(columns)), (engine, reader)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_reads_the_files_of_the_earlier_writer(engine, log, tmp_path):
+    path = tmp_path / "run.csv"  # np.savetxt with %.17g, as run.csv was written before
+    np.savetxt(path, log[:200], delimiter=",", fmt="%.17g", header=",".join(COLUMNS),
+               comments="")
+    assert same_doubles(log[:200], as_rows(read_csv(path, engine=engine)))
+
+
+def test_fallback_without_polars_or_pyarrow(monkeypatch, log, tmp_path):
+    monkeypatch.setitem(sys.modules, "polars", None)  # makes `import polars` fail
+    if installed("pyarrow"):
+        assert csv_engine() == "pyarrow"
+    monkeypatch.setitem(sys.modules, "pyarrow", None)
+    assert csv_engine() == "numpy"
+    with pytest.raises(ValueError, match=r"engine: polars is not installed.*fast-csv"):
+        csv_engine("polars")
+    write_csv(tmp_path / "run.csv", log)  # "auto" writes with numpy alone
+    assert same_doubles(log, as_rows(read_csv(tmp_path / "run.csv")))
+
+
+def test_bad_arguments_name_the_argument(tmp_path):
+    with pytest.raises(ValueError, match=r"engine: must be 'auto' or one of polars"):
+        write_csv(tmp_path / "run.csv", np.zeros((2, N_COLUMNS)), engine="excel")
+    with pytest.raises(ValueError, match=rf"traj: the log must be rows x {N_COLUMNS}"):
+        write_csv(tmp_path / "run.csv", np.zeros((2, 3)))
+    path = tmp_path / "holes.csv"
+    path.write_text(",".join(COLUMNS) + "\n" + ",".join(["1"] * (N_COLUMNS - 1)) + ",\n")
+    for engine in ("polars", "pyarrow"):
+        if installed(engine):
+            with pytest.raises(ValueError, match=rf"empty cells in column {COLUMNS[-1]}"):
+                read_csv(path, engine=engine)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_writing_holds_one_chunk_not_the_log(engine, monkeypatch, tmp_path):
+    monkeypatch.setattr(output, "CSV_CHUNK_VALUES", {e: 1 << 12 for e in CSV_ENGINES})
+    data = np.random.default_rng(3).standard_normal((10_000, N_COLUMNS))  # 4.7 MB
+    write_csv(tmp_path / "warm.csv", data[:10], engine=engine)  # imports outside the count
+    tracemalloc.start()
+    try:
+        write_csv(tmp_path / "run.csv", data, engine=engine)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak <= 0.1 * data.nbytes
+    assert same_doubles(data, as_rows(read_csv(tmp_path / "run.csv", engine=engine)))
+
+
+def test_a_short_run_as_csv_and_npz_reads_back_equal(tmp_path):
+    sc = dataclasses.replace(load_scenario("paper-1"), t_max=5.0)
+    traj = simulate(sc, seed=0)
+    write_csv(tmp_path / "run.csv", traj)
+    write_npz(tmp_path / "run.npz", traj)
+    from_csv, from_npz = read_run(tmp_path / "run.csv"), read_run(tmp_path / "run.npz")
+    assert list(from_csv) == list(from_npz) == list(COLUMNS)
+    assert from_csv["t"][-1] == pytest.approx(5.0)
+    for name in COLUMNS:
+        assert same_doubles(from_npz[name], from_csv[name]), name
+    assert same_doubles(traj.data, as_rows(from_csv))
