@@ -1,6 +1,6 @@
-"""run.csv: every engine writes each double so that it reads back bit for bit (checked
-against Python's own float parser and across engines), under the header COLUMNS, in chunks
-of rows."""
+"""run.csv: every writer writes each double so that it reads back bit for bit (checked
+with Python's own float parser and every reader), under the header COLUMNS, in chunks of
+rows; the compiled writer's text is byte for byte Python's "%.17g"."""
 
 import dataclasses
 import sys
@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from usbl_homing import output
-from usbl_homing.output import CSV_ENGINES, csv_engine, read_csv, read_run, write_csv, write_npz
+from usbl_homing.output import (CSV_READERS, CSV_WRITERS, csv_reader, csv_writer, read_csv,
+                                read_run, write_csv, write_npz)
 from usbl_homing.runner import simulate
 from usbl_homing.scenario import load_scenario
 from usbl_homing.simulation import COLUMNS
@@ -20,13 +21,14 @@ N_COLUMNS = len(COLUMNS)
 
 def installed(engine):
     try:
-        return csv_engine(engine) == engine
+        return (csv_writer if engine in CSV_WRITERS else csv_reader)(engine) == engine
     except ValueError:
         return False
 
 
-ENGINES = [pytest.param(e, marks=pytest.mark.skipif(not installed(e), reason=f"{e} missing"))
-           for e in CSV_ENGINES]
+def params(engines):
+    return [pytest.param(e, marks=pytest.mark.skipif(not installed(e), reason=f"{e} missing"))
+            for e in engines]
 
 
 def hard_log(rows=1500, seed=7):
@@ -66,7 +68,7 @@ def log():
     return hard_log()
 
 
-@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("engine", params(CSV_WRITERS))
 def test_every_double_reads_back_bit_for_bit(engine, log, tmp_path):
     path = tmp_path / "run.csv"
     write_csv(path, log, engine=engine)
@@ -77,14 +79,28 @@ def test_every_double_reads_back_bit_for_bit(engine, log, tmp_path):
     parsed = np.array([[float(cell) for cell in line.split(",")] for line in lines[1:]])
     assert same_doubles(log, parsed)
     assert np.array_equal(np.signbit(log[log == 0]), np.signbit(parsed[log == 0]))  # -0.0 kept
-    for reader in CSV_ENGINES:
+    for reader in CSV_READERS:
         if installed(reader):
             columns = read_csv(path, engine=reader)
             assert list(columns) == list(COLUMNS)
             assert same_doubles(log, as_rows(columns)), (engine, reader)
 
 
-@pytest.mark.parametrize("engine", ENGINES)
+def test_compiled_writer_is_byte_for_byte_percent_17g(log, tmp_path):
+    write_csv(tmp_path / "numba.csv", log, engine="numba")
+    row = ",".join(["%.17g"] * N_COLUMNS)  # Python's correctly rounded formatting
+    expected = ",".join(COLUMNS) + "\n" + "".join(row % tuple(r) + "\n" for r in log.tolist())
+    assert (tmp_path / "numba.csv").read_text() == expected
+    # doubles with few fractional bits: decimal ties of the 17th digit, rounded to even
+    rng = np.random.default_rng(5)
+    ties = np.ldexp(rng.integers(2**52, 2**53, (400, N_COLUMNS)).astype(np.float64),
+                    rng.integers(-60, 10, (400, N_COLUMNS)))
+    write_csv(tmp_path / "ties.csv", ties, engine="numba")
+    assert (tmp_path / "ties.csv").read_text().splitlines()[1:] == [
+        row % tuple(r) for r in ties.tolist()]
+
+
+@pytest.mark.parametrize("engine", params(CSV_READERS))
 def test_reads_the_files_of_the_earlier_writer(engine, log, tmp_path):
     path = tmp_path / "run.csv"  # np.savetxt with %.17g, as run.csv was written before
     np.savetxt(path, log[:200], delimiter=",", fmt="%.17g", header=",".join(COLUMNS),
@@ -92,34 +108,40 @@ def test_reads_the_files_of_the_earlier_writer(engine, log, tmp_path):
     assert same_doubles(log[:200], as_rows(read_csv(path, engine=engine)))
 
 
-def test_fallback_without_polars_or_pyarrow(monkeypatch, log, tmp_path):
+def test_auto_choice_and_the_fallback_without_polars_or_compiling(monkeypatch, log, tmp_path):
+    assert csv_writer(values=output.CSV_COMPILED_MIN_VALUES) == "numba"
+    assert csv_writer(values=output.CSV_COMPILED_MIN_VALUES - 1) == "numpy"  # no compiling
+    if installed("polars"):
+        assert csv_reader() == "polars"
     monkeypatch.setitem(sys.modules, "polars", None)  # makes `import polars` fail
-    if installed("pyarrow"):
-        assert csv_engine() == "pyarrow"
-    monkeypatch.setitem(sys.modules, "pyarrow", None)
-    assert csv_engine() == "numpy"
+    monkeypatch.setattr(output.numba.config, "DISABLE_JIT", True)
+    assert csv_reader() == "numpy"
+    assert csv_writer(values=10**9) == "numpy"
     with pytest.raises(ValueError, match=r"engine: polars is not installed.*fast-csv"):
-        csv_engine("polars")
-    write_csv(tmp_path / "run.csv", log)  # "auto" writes with numpy alone
+        csv_writer("polars")
+    monkeypatch.setattr(output, "CSV_COMPILED_MIN_VALUES", 1)
+    write_csv(tmp_path / "run.csv", log)  # "auto": numpy alone, read by numpy alone
     assert same_doubles(log, as_rows(read_csv(tmp_path / "run.csv")))
 
 
 def test_bad_arguments_name_the_argument(tmp_path):
-    with pytest.raises(ValueError, match=r"engine: must be 'auto' or one of polars"):
+    with pytest.raises(ValueError, match=r"engine: must be 'auto' or one of numba, numpy, polars, got 'excel'"):
         write_csv(tmp_path / "run.csv", np.zeros((2, N_COLUMNS)), engine="excel")
+    with pytest.raises(ValueError, match=r"engine: must be 'auto' or one of polars, numpy"):
+        read_csv(tmp_path / "run.csv", engine="numba")
     with pytest.raises(ValueError, match=rf"traj: the log must be rows x {N_COLUMNS}"):
         write_csv(tmp_path / "run.csv", np.zeros((2, 3)))
     path = tmp_path / "holes.csv"
     path.write_text(",".join(COLUMNS) + "\n" + ",".join(["1"] * (N_COLUMNS - 1)) + ",\n")
-    for engine in ("polars", "pyarrow"):
+    for engine in ("polars",):
         if installed(engine):
             with pytest.raises(ValueError, match=rf"empty cells in column {COLUMNS[-1]}"):
                 read_csv(path, engine=engine)
 
 
-@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("engine", params(CSV_WRITERS))
 def test_writing_holds_one_chunk_not_the_log(engine, monkeypatch, tmp_path):
-    monkeypatch.setattr(output, "CSV_CHUNK_VALUES", {e: 1 << 12 for e in CSV_ENGINES})
+    monkeypatch.setattr(output, "CSV_CHUNK_VALUES", {e: 1 << 12 for e in CSV_WRITERS})
     data = np.random.default_rng(3).standard_normal((10_000, N_COLUMNS))  # 4.7 MB
     write_csv(tmp_path / "warm.csv", data[:10], engine=engine)  # imports outside the count
     tracemalloc.start()
@@ -129,7 +151,7 @@ def test_writing_holds_one_chunk_not_the_log(engine, monkeypatch, tmp_path):
     finally:
         tracemalloc.stop()
     assert peak <= 0.1 * data.nbytes
-    assert same_doubles(data, as_rows(read_csv(tmp_path / "run.csv", engine=engine)))
+    assert same_doubles(data, as_rows(read_csv(tmp_path / "run.csv")))
 
 
 def test_a_short_run_as_csv_and_npz_reads_back_equal(tmp_path):

@@ -3,67 +3,93 @@
 import csv
 import importlib
 import json
+import math
 import os
 import tempfile
+from fractions import Fraction
 from pathlib import Path
 
+import numba
 import numpy as np
 
+from ._jit import njit_inline
 from .simulation import COLUMNS
 
 
-# run.csv is written and read by the first of these that is installed (``engine="auto"``):
-# polars (the ``fast-csv`` extra, multithreaded), pyarrow, else numpy alone. Every engine
-# writes each double so that it parses back to the same double (polars and pyarrow: the
-# shortest such decimal; numpy: %.17g), nan as nan/NaN and -0.0 as -0 or -0.0, which all
-# three readers (and Python's float) read back; only a NaN's sign and payload are lost.
-CSV_ENGINES = ("polars", "pyarrow", "numpy")
+# run.csv. Writers (``engine`` of write_csv): "numba", a compiled, multithreaded %.17g
+# (below), and "numpy", Python's own %.17g, write the same bytes; "polars" (the fast-csv
+# extra) writes the shortest decimal that reads back to the same double. Every writer's text
+# reads back bit for bit (nan as nan/NaN, -0.0 as -0/-0.0; a NaN's sign and payload are
+# lost). Readers (``engine`` of read_csv): "polars", else numpy's loadtxt.
+CSV_WRITERS = ("numba", "numpy", "polars")
+CSV_READERS = ("polars", "numpy")
+# "auto" writes a log of fewer numbers with numpy (same bytes): it needs no compiling, which
+# costs about 3 s once per environment and is slower than numpy's 0.3 us a number below this.
+CSV_COMPILED_MIN_VALUES = 2_000_000
+# Numbers formatted per chunk of rows: a writer holds one chunk's copy and text at a time
+# (never the whole log or its whole text), a few percent of a 1e6-row log.
+CSV_CHUNK_VALUES = {"numba": 1 << 19, "numpy": 1 << 16, "polars": 1 << 22}
 
-# Numbers formatted per chunk of rows: the writers copy one chunk at a time (never the whole
-# log, nor its whole text), so writing adds a few percent of a 1e6-row log to peak memory.
-CSV_CHUNK_VALUES = {"polars": 1 << 22, "pyarrow": 1 << 20, "numpy": 1 << 16}
 
-
-def csv_engine(engine="auto"):
-    """The name of the library that writes and reads run.csv: ``engine`` itself if it is
-    installed, or with "auto" the first installed of CSV_ENGINES."""
-    if engine != "auto" and engine not in CSV_ENGINES:
-        raise ValueError(f"engine: must be 'auto' or one of {', '.join(CSV_ENGINES)}, "
-                         f"got {engine!r}")
-    for name in CSV_ENGINES if engine == "auto" else (engine,):
-        if name == "numpy":
-            return name
+def _choose(engine, engines, argument="engine"):
+    if engine not in ("auto",) + engines:
+        raise ValueError(f"{argument}: must be 'auto' or one of {', '.join(engines)}, got "
+                         f"{engine!r}")
+    if engine == "polars":
         try:
-            importlib.import_module(name)
-            return name
+            importlib.import_module("polars")
         except ImportError:
-            if engine != "auto":
-                raise ValueError(f"engine: {name} is not installed (pip install "
-                                 f"'usbl-homing[fast-csv]' brings polars), or use "
-                                 f"engine='auto'") from None
-    raise AssertionError("unreachable: numpy is always available")
+            raise ValueError(f"{argument}: polars is not installed (pip install "
+                             "'usbl-homing[fast-csv]'), or use engine='auto'") from None
+    return engine
+
+
+def csv_writer(engine="auto", values=CSV_COMPILED_MIN_VALUES):
+    """The writer write_csv uses for a log of ``values`` numbers: ``engine`` itself, or for
+    "auto" numba's (numpy's for a small log, or when NUMBA_DISABLE_JIT=1)."""
+    if _choose(engine, CSV_WRITERS) != "auto":
+        return engine
+    compiled = not numba.config.DISABLE_JIT and values >= CSV_COMPILED_MIN_VALUES
+    return "numba" if compiled else "numpy"
+
+
+def csv_reader(engine="auto"):
+    """The reader read_csv uses: ``engine`` itself, or for "auto" polars if it is installed
+    (about twice as fast as numpy's loadtxt), else numpy."""
+    if _choose(engine, CSV_READERS) != "auto":
+        return engine
+    try:
+        importlib.import_module("polars")
+        return "polars"
+    except ImportError:
+        return "numpy"
 
 
 def write_csv(path, traj, engine="auto"):
-    """One row per logged instant under a header row of COLUMNS; every number written so that
-    it reads back bit for bit (see CSV_ENGINES). ``traj``: a Trajectory, or an array of
-    rows x len(COLUMNS). Written in chunks of rows (CSV_CHUNK_VALUES), by ``engine``
-    ("auto": polars if installed, else pyarrow, else numpy; ``csv_engine()`` names it). A
-    1e6-row log takes about 3 s with polars on 2 cores, about 18 s with numpy alone."""
+    """One row per logged instant under a header row of COLUMNS, every number written so
+    that it reads back bit for bit (see CSV_WRITERS). ``traj``: a Trajectory, or an array of
+    rows x len(COLUMNS). Written in chunks of rows by ``csv_writer(engine)``: a 1e6-row log
+    takes about 2 s with numba on 2 cores, 3 s with polars, 18 s with numpy alone."""
     data = np.asarray(getattr(traj, "data", traj), dtype=np.float64)
     if data.ndim != 2 or data.shape[1] != len(COLUMNS):
         raise ValueError(f"traj: the log must be rows x {len(COLUMNS)} columns (COLUMNS), "
                          f"got shape {data.shape}")
-    engine = csv_engine(engine)
+    engine = csv_writer(engine, data.size)
     rows = max(1, CSV_CHUNK_VALUES[engine] // data.shape[1])
     blocks = (data[i:i + rows] for i in range(0, data.shape[0], rows))
     with open(path, "wb") as fh:
         fh.write((",".join(COLUMNS) + "\n").encode())
-        {"polars": _write_polars, "pyarrow": _write_pyarrow, "numpy": _write_numpy}[engine](
-            fh, blocks)
+        {"numba": _write_numba, "polars": _write_polars, "numpy": _write_numpy}[engine](
+            fh, blocks, min(rows, data.shape[0]))
 
 
-def _write_polars(fh, blocks):
+def _write_numpy(fh, blocks, rows):
+    row = ",".join(["%.17g"] * len(COLUMNS))  # 17 significant digits round-trip a double
+    for block in blocks:
+        fh.write(("\n".join([row % tuple(r) for r in block.tolist()]) + "\n").encode())
+
+
+def _write_polars(fh, blocks, rows):
     import polars as pl
 
     for block in blocks:  # polars formats one block on all cores
@@ -71,43 +97,177 @@ def _write_polars(fh, blocks):
         pl.DataFrame(dict(zip(COLUMNS, columns))).write_csv(fh, include_header=False)
 
 
-def _write_pyarrow(fh, blocks):
-    from collections import deque
-    from concurrent.futures import ThreadPoolExecutor
-
-    import pyarrow as pa
-    import pyarrow.csv as pa_csv
-
-    options = pa_csv.WriteOptions(include_header=False)
-
-    def text(block):  # pyarrow's writer is single-threaded and releases the GIL
-        columns = np.ascontiguousarray(block.T)
-        sink = pa.BufferOutputStream()
-        pa_csv.write_csv(pa.table(list(columns), names=list(COLUMNS)), sink,
-                         write_options=options)
-        return sink.getvalue()
-
-    workers = os.cpu_count() or 1
-    with ThreadPoolExecutor(workers) as pool:
-        pending = deque()  # at most workers + 1 blocks in memory, written in order
-        for block in blocks:
-            pending.append(pool.submit(text, block))
-            if len(pending) > workers:
-                fh.write(pending.popleft().result())
-        while pending:
-            fh.write(pending.popleft().result())
-
-
-def _write_numpy(fh, blocks):
-    row = ",".join(["%.17g"] * len(COLUMNS))  # 17 significant digits round-trip a double
+def _write_numba(fh, blocks, rows):
+    slots = np.empty(rows * len(COLUMNS) * (_CELL_WIDTH + 1), np.uint8)
+    text = np.empty_like(slots)  # both reused for every block
     for block in blocks:
-        fh.write(("\n".join([row % tuple(r) for r in block.tolist()]) + "\n").encode())
+        fh.write(text[:_format_rows(np.ascontiguousarray(block), slots, text)])
+
+
+# The compiled %.17g: a double a = m 2^e (m in [0.5, 1)) is n 10^(k-16), n the 17-digit
+# integer nearest a 10^(16-k); 17 significant digits always read back to the same double.
+# a 10^(16-k) is computed in double-double arithmetic from 10^q = (hi + lo) 2^g (tables
+# below, exact to 2^-106), so n is the correctly rounded value except within about 1e-14 of
+# a tie (and exactly there too when 10^q is a double, q <= 22, the only q where a double can
+# be a tie): the text is byte for byte Python's "%.17g" (tests/test_output_csv.py).
+_Q_MIN, _Q_MAX = -300, 350  # q = 16 - k for every double, k in [-324, 308]
+_CELL_WIDTH = 24  # the longest %.17g of a double, e.g. -2.2250738585072014e-308
+
+
+def _powers_of_ten():
+    hi = np.empty(_Q_MAX - _Q_MIN + 1)
+    lo, g = np.empty_like(hi), np.empty(hi.size, np.int64)
+    for i, q in enumerate(range(_Q_MIN, _Q_MAX + 1)):
+        p = Fraction(10) ** q
+        g[i] = p.numerator.bit_length() - p.denominator.bit_length()
+        f = p / Fraction(2) ** int(g[i])
+        if f < 1:
+            g[i] -= 1
+            f *= 2
+        hi[i] = float(f)
+        lo[i] = float(f - Fraction(hi[i]))
+    return hi, lo, g
+
+
+_P10_HI, _P10_LO, _P10_G = _powers_of_ten()
+_TEN, _E4, _E8 = np.uint64(10), np.uint64(10**4), np.uint64(10**8)  # unsigned: fast division
+_DIGIT_PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), np.uint8).copy()
+
+
+@njit_inline
+def _two_product(a, b):
+    """a b = p + err exactly (Dekker's product, no fused multiply-add needed)."""
+    c = 134217729.0 * a
+    a_hi = c - (c - a)
+    a_lo = a - a_hi
+    c = 134217729.0 * b
+    b_hi = c - (c - b)
+    b_lo = b - b_hi
+    p = a * b
+    return p, ((a_hi * b_hi - p) + a_hi * b_lo + a_lo * b_hi) + a_lo * b_lo
+
+
+@njit_inline
+def _digits17(a):
+    """(n, k): a > 0 finite is n 10^(k-16) rounded to nearest, 10^16 <= n < 10^17."""
+    m, e = math.frexp(a)
+    k = int(math.floor(math.log10(a)))  # the estimate may be one off: corrected below
+    while True:
+        i = 16 - k - _Q_MIN
+        p, err = _two_product(m, _P10_HI[i])
+        err += m * _P10_LO[i]
+        s = p + err
+        err -= s - p
+        scale = np.float64(np.int64(1) << (e + _P10_G[i]))  # 2^49..2^61 (exact)
+        n = np.int64(s * scale) + np.int64(np.rint(err * scale))  # rint: ties to even
+        if n < 10**16:
+            k -= 1
+        elif n > 10**17:
+            k += 1
+        elif n == 10**17:
+            return np.uint64(10**16), k + 1
+        else:
+            return np.uint64(n), k
+
+
+@njit_inline
+def _put4(out, pos, c):
+    a, b = c // 100, c % 100
+    out[pos] = _DIGIT_PAIRS[2 * a]
+    out[pos + 1] = _DIGIT_PAIRS[2 * a + 1]
+    out[pos + 2] = _DIGIT_PAIRS[2 * b]
+    out[pos + 3] = _DIGIT_PAIRS[2 * b + 1]
+
+
+@njit_inline
+def _put17(out, pos, n):
+    """The 17 digits of n at out[pos:pos + 17], in independent parts (short chains)."""
+    top, low8 = n // _E8, n % _E8
+    mid8 = top % _E8
+    out[pos] = 48 + top // _E8
+    _put4(out, pos + 1, mid8 // _E4)
+    _put4(out, pos + 5, mid8 % _E4)
+    _put4(out, pos + 9, low8 // _E4)
+    _put4(out, pos + 13, low8 % _E4)
+
+
+@njit_inline
+def _insert_point(out, pos, nd, dot):
+    """A decimal point after digit ``dot`` of the nd digits at out[pos:]; the new end."""
+    for j in range(pos + nd - 1, pos + dot, -1):
+        out[j + 1] = out[j]
+    out[pos + dot + 1] = 46
+    return pos + nd + 1
+
+
+@njit_inline
+def _format_g17(x, out, pos):
+    """x as "%.17g" % x at out[pos:]; the new end."""
+    if x != x:
+        out[pos], out[pos + 1], out[pos + 2] = 110, 97, 110  # nan
+        return pos + 3
+    if x < 0 or (x == 0 and math.copysign(1.0, x) < 0):
+        out[pos] = 45  # -
+        pos += 1
+        x = -x
+    if x == 0:
+        out[pos] = 48
+        return pos + 1
+    if x == math.inf:
+        out[pos], out[pos + 1], out[pos + 2] = 105, 110, 102  # inf
+        return pos + 3
+    n, k = _digits17(x)
+    if -4 <= k < 0:  # 0.000ddd
+        out[pos], out[pos + 1] = 48, 46
+        pos += 2
+        for _ in range(-k - 1):
+            out[pos] = 48
+            pos += 1
+    _put17(out, pos, n)
+    nd = 17
+    while out[pos + nd - 1] == 48:  # %g drops trailing zeros (the first digit is not 0)
+        nd -= 1
+    if -4 <= k < 0:
+        return pos + nd
+    if 0 <= k < 17:
+        return pos + k + 1 if nd <= k + 1 else _insert_point(out, pos, nd, k)
+    pos = _insert_point(out, pos, nd, 0) if nd > 1 else pos + 1
+    out[pos] = 101  # e
+    out[pos + 1] = 45 if k < 0 else 43
+    k = abs(k)
+    pos += 2
+    if k >= 100:
+        out[pos] = 48 + k // 100
+        pos += 1
+    out[pos], out[pos + 1] = 48 + (k // 10) % 10, 48 + k % 10
+    return pos + 2
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _format_rows(block, slots, text):
+    """The CSV lines of ``block`` into text[:end]; returns end. Rows are formatted in
+    parallel, each into its own slot of ``slots``, then packed."""
+    rows, cols = block.shape
+    width = cols * (_CELL_WIDTH + 1)
+    lengths = np.empty(rows + 1, np.int64)
+    for r in numba.prange(rows):
+        pos = r * width
+        for c in range(cols):
+            pos = _format_g17(block[r, c], slots, pos)
+            slots[pos] = 44 if c < cols - 1 else 10  # , or newline
+            pos += 1
+        lengths[r + 1] = pos - r * width
+    lengths[0] = 0
+    offsets = np.cumsum(lengths)
+    for r in numba.prange(rows):
+        text[offsets[r]:offsets[r + 1]] = slots[r * width:r * width + lengths[r + 1]]
+    return offsets[rows]
 
 
 def read_csv(path, engine="auto"):
-    """The columns of a run.csv (any engine's, or an earlier version's) as a dict name ->
-    float64 array, read by ``engine`` as in write_csv."""
-    engine = csv_engine(engine)
+    """The columns of a run.csv (any writer's, or an earlier version's) as a dict name ->
+    float64 array, read by ``csv_reader(engine)``."""
+    engine = csv_reader(engine)
     with open(path) as fh:
         header = fh.readline().strip().split(",")
     if engine == "polars":
@@ -118,17 +278,6 @@ def read_csv(path, engine="auto"):
         if empty:
             raise ValueError(f"{path}: empty cells in column {empty[0]}")
         data = frame.to_numpy()
-    elif engine == "pyarrow":
-        import pyarrow as pa
-        import pyarrow.csv as pa_csv
-
-        table = pa_csv.read_csv(path, convert_options=pa_csv.ConvertOptions(
-            column_types={name: pa.float64() for name in header},
-            null_values=[""]))  # pyarrow would otherwise read NaN as a missing value
-        empty = [name for name, column in zip(header, table.columns) if column.null_count]
-        if empty:
-            raise ValueError(f"{path}: empty cells in column {empty[0]}")
-        data = np.column_stack([column.to_numpy() for column in table.columns])
     else:
         data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     return {name: data[:, k] for k, name in enumerate(header)}
