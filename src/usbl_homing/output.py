@@ -98,10 +98,20 @@ def _write_polars(fh, blocks, rows):
 
 
 def _write_numba(fh, blocks, rows):
+    from concurrent.futures import ThreadPoolExecutor
+
     slots = np.empty(rows * len(COLUMNS) * (_CELL_WIDTH + 1), np.uint8)
-    text = np.empty_like(slots)  # both reused for every block
-    for block in blocks:
-        fh.write(text[:_format_rows(np.ascontiguousarray(block), slots, text)])
+    texts = (np.empty_like(slots), np.empty_like(slots))  # reused: one formatted, one written
+    with ThreadPoolExecutor(1) as writer:
+        written = None
+        for k, block in enumerate(blocks):  # the kernel and the write both release the GIL
+            text = texts[k % 2]
+            end = _format_rows(np.ascontiguousarray(block), slots, text)
+            if written is not None:
+                written.result()
+            written = writer.submit(fh.write, text[:end])
+        if written is not None:
+            written.result()
 
 
 # The compiled %.17g: a double a = m 2^e (m in [0.5, 1)) is n 10^(k-16), n the 17-digit
