@@ -165,3 +165,25 @@ def test_a_short_run_as_csv_and_npz_reads_back_equal(tmp_path):
     for name in COLUMNS:
         assert same_doubles(from_npz[name], from_csv[name]), name
     assert same_doubles(traj.data, as_rows(from_csv))
+
+
+def test_the_compiled_writer_runs_uncompiled_for_debugging(tmp_path):
+    """NUMBA_DISABLE_JIT=1: the same kernel as plain Python gives the same "%.17g" text, and
+    "auto" writes with numpy."""
+    import os
+    import subprocess
+    from pathlib import Path
+
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1]); import numpy as np\n"
+        "from test_output_csv import hard_log, N_COLUMNS\n"
+        "from usbl_homing.output import csv_writer, write_csv\n"
+        "x = hard_log(60); write_csv(sys.argv[2], x, engine='numba')\n"
+        "row = ','.join(['%.17g'] * N_COLUMNS)\n"
+        "assert open(sys.argv[2]).read().splitlines()[1:] == [row % tuple(r) for r in x.tolist()]\n"
+        "assert csv_writer(values=10**9) == 'numpy'\n")
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    env["PYTHONPATH"] = os.pathsep.join(
+        [str(Path(output.__file__).parents[1])] + env.get("PYTHONPATH", "").split(os.pathsep))
+    subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent),
+                    str(tmp_path / "run.csv")], env=env, check=True, timeout=120)
