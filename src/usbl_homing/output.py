@@ -16,7 +16,7 @@ from ._jit import njit_inline
 from .simulation import COLUMNS
 
 
-# run.csv. Writers (``engine`` of write_csv): "numba", a compiled, multithreaded %.17g
+# run.csv. Writers (``engine`` of write_csv): "numba", a compiled %.17g on all cores
 # (below), and "numpy", Python's own %.17g, write the same bytes; "polars" (the fast-csv
 # extra) writes the shortest decimal that reads back to the same double. Every writer's text
 # reads back bit for bit (nan as nan/NaN, -0.0 as -0/-0.0; a NaN's sign and payload are
@@ -28,7 +28,7 @@ CSV_READERS = ("polars", "numpy")
 CSV_COMPILED_MIN_VALUES = 2_000_000
 # Numbers formatted per chunk of rows: a writer holds one chunk's copy and text at a time
 # (never the whole log or its whole text), a few percent of a 1e6-row log.
-CSV_CHUNK_VALUES = {"numba": 1 << 19, "numpy": 1 << 16, "polars": 1 << 22}
+CSV_CHUNK_VALUES = {"numba": 1 << 18, "numpy": 1 << 16, "polars": 1 << 22}
 
 
 def _choose(engine, engines, argument="engine"):
@@ -98,20 +98,27 @@ def _write_polars(fh, blocks, rows):
 
 
 def _write_numba(fh, blocks, rows):
+    from collections import deque
     from concurrent.futures import ThreadPoolExecutor
 
-    slots = np.empty(rows * len(COLUMNS) * (_CELL_WIDTH + 1), np.uint8)
-    texts = (np.empty_like(slots), np.empty_like(slots))  # reused: one formatted, one written
-    with ThreadPoolExecutor(1) as writer:
-        written = None
-        for k, block in enumerate(blocks):  # the kernel and the write both release the GIL
-            text = texts[k % 2]
-            end = _format_rows(np.ascontiguousarray(block), slots, text)
-            if written is not None:
-                written.result()
-            written = writer.submit(fh.write, text[:end])
-        if written is not None:
-            written.result()
+    workers = os.cpu_count() or 1
+    free = [np.empty(rows * len(COLUMNS) * (_CELL_WIDTH + 1), np.uint8)
+            for _ in range(workers + 1)]  # text buffers, reused: at most workers + 1 blocks
+
+    def text_of(block, text):  # the kernel releases the GIL: the workers run in parallel
+        return text, _format_rows(np.ascontiguousarray(block), text)
+
+    with ThreadPoolExecutor(workers) as pool:
+        pending = deque()
+        for block in blocks:
+            if not free:  # write the oldest block (in order) while the others are formatted
+                text, end = pending.popleft().result()
+                fh.write(text[:end])
+                free.append(text)
+            pending.append(pool.submit(text_of, block, free.pop()))
+        while pending:
+            text, end = pending.popleft().result()
+            fh.write(text[:end])
 
 
 # The compiled %.17g: a double a = m 2^e (m in [0.5, 1)) is n 10^(k-16), n the 17-digit
@@ -253,25 +260,17 @@ def _format_g17(x, out, pos):
     return pos + 2
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
-def _format_rows(block, slots, text):
-    """The CSV lines of ``block`` into text[:end]; returns end. Rows are formatted in
-    parallel, each into its own slot of ``slots``, then packed."""
+@numba.njit(cache=True, nogil=True)
+def _format_rows(block, text):
+    """The CSV lines of ``block`` into text[:end]; returns end."""
     rows, cols = block.shape
-    width = cols * (_CELL_WIDTH + 1)
-    lengths = np.empty(rows + 1, np.int64)
-    for r in numba.prange(rows):
-        pos = r * width
+    pos = 0
+    for r in range(rows):
         for c in range(cols):
-            pos = _format_g17(block[r, c], slots, pos)
-            slots[pos] = 44 if c < cols - 1 else 10  # , or newline
+            pos = _format_g17(block[r, c], text, pos)
+            text[pos] = 44 if c < cols - 1 else 10  # , or newline
             pos += 1
-        lengths[r + 1] = pos - r * width
-    lengths[0] = 0
-    offsets = np.cumsum(lengths)
-    for r in numba.prange(rows):
-        text[offsets[r]:offsets[r + 1]] = slots[r * width:r * width + lengths[r + 1]]
-    return offsets[rows]
+    return pos
 
 
 def read_csv(path, engine="auto"):
