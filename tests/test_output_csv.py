@@ -43,7 +43,8 @@ def hard_log(rows=1500, seed=7):
     special = np.array([0.0, -0.0, np.nan, np.inf, -np.inf, 5e-324, -5e-324, 2.2250738585072014e-308,
                         2.2250738585072009e-308, 1.7976931348623157e308, 1.0, -1.0, 0.1, 1e23,
                         9007199254740993.0, 1 + 2.0**-17, 0.3, 1e16, 1e17, 123456789012345678.0])
-    edges = np.concatenate([special, 2.0 ** np.arange(-1074, 1024, 7.0),
+    ties = np.arange(1, 2**10, 2.0)[:, None] / 2.0 ** np.arange(2, 32)  # d 2^-(j+1), d odd
+    edges = np.concatenate([special, ties.ravel(), 2.0 ** np.arange(-1074, 1024, 7.0),
                             np.nextafter(10.0 ** np.arange(-307, 308, 3.0), 0),
                             np.nextafter(10.0 ** np.arange(-307, 308, 3.0), np.inf)])
     edges = np.resize(edges, (rows // 3, N_COLUMNS))

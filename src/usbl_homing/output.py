@@ -24,7 +24,7 @@ from .simulation import COLUMNS
 CSV_WRITERS = ("numba", "numpy", "polars")
 CSV_READERS = ("polars", "numpy")
 # "auto" writes a log of fewer numbers with numpy (same bytes): it needs no compiling, which
-# costs about 3 s once per environment and is slower than numpy's 0.3 us a number below this.
+# costs about 1.5 s once per environment, more than numpy takes (0.3 us a number) below this.
 CSV_COMPILED_MIN_VALUES = 2_000_000
 # Numbers formatted per chunk of rows: a writer holds one chunk's copy and text at a time
 # (never the whole log or its whole text), a few percent of a 1e6-row log.
@@ -69,7 +69,7 @@ def write_csv(path, traj, engine="auto"):
     """One row per logged instant under a header row of COLUMNS, every number written so
     that it reads back bit for bit (see CSV_WRITERS). ``traj``: a Trajectory, or an array of
     rows x len(COLUMNS). Written in chunks of rows by ``csv_writer(engine)``: a 1e6-row log
-    takes about 2 s with numba on 2 cores, 3 s with polars, 18 s with numpy alone."""
+    takes 2.3-3.4 s with numba on 2 cores (docs/outputs.md), 18 s with numpy alone."""
     data = np.asarray(getattr(traj, "data", traj), dtype=np.float64)
     if data.ndim != 2 or data.shape[1] != len(COLUMNS):
         raise ValueError(f"traj: the log must be rows x {len(COLUMNS)} columns (COLUMNS), "
@@ -124,9 +124,9 @@ def _write_numba(fh, blocks, rows):
 # The compiled %.17g: a double a = m 2^e (m in [0.5, 1)) is n 10^(k-16), n the 17-digit
 # integer nearest a 10^(16-k); 17 significant digits always read back to the same double.
 # a 10^(16-k) is computed in double-double arithmetic from 10^q = (hi + lo) 2^g (tables
-# below, exact to 2^-106), so n is the correctly rounded value except within about 1e-14 of
-# a tie (and exactly there too when 10^q is a double, q <= 22, the only q where a double can
-# be a tie): the text is byte for byte Python's "%.17g" (tests/test_output_csv.py).
+# below, exact to 2^-106): n is within about 1e-14 of the exact value, which reads back to
+# the same double whichever way such a near-tie rounds; the tests find the text byte for
+# byte Python's "%.17g" (random bit patterns, decimal ties of the 17th digit).
 _Q_MIN, _Q_MAX = -300, 350  # q = 16 - k for every double, k in [-324, 308]
 _CELL_WIDTH = 24  # the longest %.17g of a double, e.g. -2.2250738585072014e-308
 
