@@ -69,7 +69,7 @@ def write_csv(path, traj, engine="auto"):
     """One row per logged instant under a header row of COLUMNS, every number written so
     that it reads back bit for bit (see CSV_WRITERS). ``traj``: a Trajectory, or an array of
     rows x len(COLUMNS). Written in chunks of rows by ``csv_writer(engine)``: a 1e6-row log
-    takes 2.3-3.4 s with numba on 2 cores (docs/outputs.md), 18 s with numpy alone."""
+    takes about 2.5 s with numba on 2 cores (docs/outputs.md), 23 s with numpy alone."""
     data = np.asarray(getattr(traj, "data", traj), dtype=np.float64)
     if data.ndim != 2 or data.shape[1] != len(COLUMNS):
         raise ValueError(f"traj: the log must be rows x {len(COLUMNS)} columns (COLUMNS), "
