@@ -40,7 +40,8 @@ def hard_log(rows=1500, seed=7):
     mags = np.sign(rng.standard_normal((rows, N_COLUMNS))) * 10.0 ** rng.uniform(
         -300, 300, (rows, N_COLUMNS))
     ints = rng.integers(-2**53, 2**53, size=(rows, N_COLUMNS)).astype(np.float64)
-    special = np.array([0.0, -0.0, np.nan, np.inf, -np.inf, 5e-324, -5e-324, 2.2250738585072014e-308,
+    special = np.array([0.0, -0.0, np.nan, np.inf, -np.inf, 5e-324, -5e-324,
+                        2.2250738585072014e-308,
                         2.2250738585072009e-308, 1.7976931348623157e308, 1.0, -1.0, 0.1, 1e23,
                         9007199254740993.0, 1 + 2.0**-17, 0.3, 1e16, 1e17, 123456789012345678.0])
     ties = np.arange(1, 2**10, 2.0)[:, None] / 2.0 ** np.arange(2, 32)  # d 2^-(j+1), d odd
@@ -126,7 +127,8 @@ def test_auto_choice_and_the_fallback_without_polars_or_compiling(monkeypatch, l
 
 
 def test_bad_arguments_name_the_argument(tmp_path):
-    with pytest.raises(ValueError, match=r"engine: must be 'auto' or one of numba, numpy, polars, got 'excel'"):
+    with pytest.raises(ValueError,
+                       match=r"engine: must be 'auto' or one of numba, numpy, polars, got 'excel'"):
         write_csv(tmp_path / "run.csv", np.zeros((2, N_COLUMNS)), engine="excel")
     with pytest.raises(ValueError, match=r"engine: must be 'auto' or one of polars, numpy"):
         read_csv(tmp_path / "run.csv", engine="numba")
