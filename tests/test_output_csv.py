@@ -111,7 +111,8 @@ def test_reads_the_files_of_the_earlier_writer(engine, log, tmp_path):
 
 
 def test_auto_choice_and_the_fallback_without_polars_or_compiling(monkeypatch, log, tmp_path):
-    assert csv_writer(values=output.CSV_COMPILED_MIN_VALUES) == "numba"
+    compiled = "numpy" if output.numba.config.DISABLE_JIT else "numba"
+    assert csv_writer(values=output.CSV_COMPILED_MIN_VALUES) == compiled
     assert csv_writer(values=output.CSV_COMPILED_MIN_VALUES - 1) == "numpy"  # no compiling
     if installed("polars"):
         assert csv_reader() == "polars"
