@@ -589,11 +589,11 @@ def _drop_partial_line(path):
 
 
 def _write_log(out, k, data):
-    from .simulation import COLUMNS
+    from .output import write_csv
 
     (out / "runs").mkdir(exist_ok=True)
     tmp = out / "runs" / f".run-{k}.csv.tmp"
-    np.savetxt(tmp, data, delimiter=",", fmt="%.17g", header=",".join(COLUMNS), comments="")
+    write_csv(tmp, data)  # the run.csv format (output.write_csv)
     os.replace(tmp, out / "runs" / f"run-{k}.csv")
 
 
