@@ -23,7 +23,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import njit, njit_simd, quotient
+from ._jit import borrowed, njit, njit_simd, quotient
 from .plant_full import ACT_FINS, N_SCRATCH, PLANT_FULL, allocate, move_fins, rk4_full_inplace
 from .sensors import M_EFFORT, M_PATH, M_PEAK
 from .simulation import (A_PATH, A_RHO, A_V2, C_STATUS, C_STEP, RUNNING, TIME_OUT,
@@ -166,8 +166,14 @@ def advance_lanes(b, cfg, vehs, rngs, log, step_end):
     ``rngs``: typed lists of each lane's plant VehicleArrays and numpy Generator.
     A lane has ended when its ``counters[C_STATUS] != RUNNING``."""
     L = LANES
+    # The batch and the shared inputs as views that own no reference (``_jit.borrowed``):
+    # numba would otherwise count references to every array taken from them or passed on,
+    # at every lane's every instant. The caller keeps them alive; the scratch arrays below
+    # are the kernel's own.
+    b = borrowed(b)
+    cfg = borrowed(cfg)
     S, k, slot_lane = b.S, b.k, b.slot_lane
-    # the batch's arrays, unpacked once (each field read in the loop counts a reference)
+    # the batch's arrays, unpacked once
     bX, bq_ref, bmetrics, blink, btau, bz = b.X, b.q_ref, b.metrics, b.link, b.tau, b.z
     baux, bcounters, bact, blaw = b.aux, b.counters, b.act, b.law_state
     targets, tables, table_rows = b.target, b.tables, b.table_rows
