@@ -137,3 +137,24 @@ def test_baseline_laws_run_in_lanes_as_alone(law):
     seeds = [11, 12, 13]
     for seed, traj in zip(seeds, simulate_batch(sc, seeds)):
         same_run(simulate(sc, seed=seed), traj)
+
+
+def test_set_up_runs_uncompiled_with_the_compiled_arithmetic():
+    """The once-per-run set-up runs the compiled functions' plain-Python code
+    (runner._plain, so a fresh environment does not compile them): the initial fix equals the
+    compiled functions' result bit for bit, over random starts of several scenarios."""
+    from usbl_homing.rotations import matTvec, rotmat_from_euler_zyx
+    from usbl_homing.runner import _plain
+    from usbl_homing.usbl import estimate_position, measure
+
+    for name in ("paper-1", "paper-3", "monte-carlo", "current-heavy"):
+        sc0 = load_scenario(name)
+        for k in range(10):
+            p = prepare_run(sc0, run_seed(3, k))
+            X = p.state.X
+            R0 = rotmat_from_euler_zyx(np.asarray(p.sc.euler0, float))
+            np.testing.assert_array_equal(R0, _plain(rotmat_from_euler_zyx)(
+                np.asarray(p.sc.euler0, float)))
+            e_true = matTvec(R0, p.cfg.target - X[0:3])
+            e, _, _ = estimate_position(*measure(e_true, p.cfg.usbl), p.cfg.usbl)
+            np.testing.assert_array_equal(e, X[16:19])

@@ -58,7 +58,7 @@ def true_array(sc):
     sound speed (assumed + error)."""
     r = sc.realism
     mis = np.zeros(3) if r.misalignment is None else r.misalignment
-    Rm = rotmat_from_euler_zyx(np.asarray(mis, float))
+    Rm = _plain(rotmat_from_euler_zyx)(np.asarray(mis, float))
     return ReceiverArray(sc.array.receivers_m @ Rm.T, sc.array.mount_m,
                          sc.array.sound_speed_mps + r.sound_speed_error,
                          sc.array.measurement_model)
@@ -104,9 +104,45 @@ def loop_config(sc, rng=None, current_table=None, vehicle=None):
     )
 
 
+_PLAIN = {}
+
+
 def _plain(f):
-    """The plain-Python version of a kernel (itself when NUMBA_DISABLE_JIT=1)."""
-    return getattr(f, "py_func", f)
+    """The plain-Python version of a compiled function, calling the plain versions of the
+    compiled functions it calls (as NUMBA_DISABLE_JIT=1 runs them): for the once-per-run
+    set-up, which would otherwise compile a dozen small functions with their Python wrappers
+    in a fresh environment (about 1.5 s of the first run) to save microseconds. The same
+    code, so the same IEEE arithmetic in the same order."""
+    import types
+
+    from numba.core.registry import CPUDispatcher
+
+    if not isinstance(f, CPUDispatcher):
+        return f
+    if f in _PLAIN:
+        return _PLAIN[f]
+    py = f.py_func
+    glb = {}
+    plain = types.FunctionType(py.__code__, glb, py.__name__, py.__defaults__,
+                               py.__closure__)
+    _PLAIN[f] = plain
+    for name, value in py.__globals__.items():
+        if isinstance(value, CPUDispatcher):
+            value = _plain(value)
+        elif isinstance(value, types.ModuleType) and value.__name__.startswith(__package__):
+            value = _PlainModule(value)
+        glb[name] = value
+    return plain
+
+
+class _PlainModule:
+    """A module of ours whose compiled functions are seen through ``_plain``."""
+
+    def __init__(self, module):
+        self._module = module
+
+    def __getattr__(self, name):
+        return _plain(getattr(self._module, name))
 
 
 def initial_state(sc, cfg=None):
@@ -119,9 +155,9 @@ def initial_state(sc, cfg=None):
     X[3:7] = _plain(quat_normalize)(_plain(rotmat_to_quat)(R0))
     X[7:10] = sc.velocity0_body
     X[10:13] = sc.rate0_body
-    e_true = matTvec(R0, cfg.target - X[0:3])
-    delta, rho_a = measure(e_true, cfg.usbl)
-    e, d, rho = estimate_position(delta, rho_a, cfg.usbl)
+    e_true = _plain(matTvec)(R0, cfg.target - X[0:3])
+    delta, rho_a = _plain(measure)(e_true, cfg.usbl)
+    e, d, rho = _plain(estimate_position)(delta, rho_a, cfg.usbl)
     if isinstance(sc.free_direction0, str):
         # R_e's first column at t0: v_r^O / V_d (= d without a current), eqs. (6), (20).
         Vd = sc.gains.desired_speed
