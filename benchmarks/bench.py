@@ -129,8 +129,9 @@ def main():
     lanes = json.loads(subprocess.run([sys.executable, "-c", LANES_CHILD], env=env,
                                       capture_output=True, text=True,
                                       check=True).stdout.strip().splitlines()[-1])
+    gain = lanes["single"] / lanes["batch"]
     print(f"[1b] one thread, 64 paper-3 runs: one batch of 64 lanes {lanes['batch']:.2f} s, "
-          f"one run at a time {lanes['single']:.2f} s: batching {lanes['single'] / lanes['batch']:.2f}x "
+          f"one run at a time {lanes['single']:.2f} s: batching {gain:.2f}x "
           f"({lanes['steps'] / lanes['batch']:,.0f} vehicle-steps/s per thread)")
 
     cont = child(env, "paper-1", "full", repeat=3)

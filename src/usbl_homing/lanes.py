@@ -26,7 +26,7 @@ import numpy as np
 from ._jit import borrowed, njit, njit_simd, quotient
 from .plant_full import ACT_FINS, N_SCRATCH, PLANT_FULL, allocate, move_fins, rk4_full_inplace
 from .sensors import M_EFFORT, M_PATH, M_PEAK
-from .simulation import (A_PATH, A_RHO, A_V2, C_STATUS, C_STEP, RUNNING, TIME_OUT,
+from .simulation import (A_PATH, A_RHO, A_V2, C_STATUS, C_STEP, TIME_OUT,
                          RunState, control_instant, current_into, current_step_mean, deliver,
                          log_actuators, ping, termination, write_row)
 from .vehicle import N_PARAMS, N_PLANT, plant_rates_at
@@ -189,9 +189,11 @@ def advance_lanes(b, cfg, vehs, rngs, log, step_end):
     full = cfg.plant_model == PLANT_FULL
     fins_on = cfg.act.model == ACT_FINS
     T = control_steps * dt
-    current_mode, estimate_rate, law, k_obs = cfg.current_mode, cfg.estimate_rate, cfg.law, cfg.k_obs
-    gains, veh_law, baseline, sound_speed = cfg.gains, cfg.veh_law, cfg.baseline, usbl.sound_speed
-    plant_model, act_model, full_arrays, act_arrays = cfg.plant_model, cfg.act.model, cfg.full, cfg.act
+    current_mode, estimate_rate, law = cfg.current_mode, cfg.estimate_rate, cfg.law
+    gains, veh_law, baseline, k_obs = cfg.gains, cfg.veh_law, cfg.baseline, cfg.k_obs
+    sound_speed = usbl.sound_speed
+    plant_model, act_model, full_arrays, act_arrays = (cfg.plant_model, cfg.act.model, cfg.full,
+                                                       cfg.act)
     R_m = np.empty((3, 3))
     times = np.empty(usbl_true.receivers.shape[0])
     work = np.empty((5, N_PLANT))

@@ -601,5 +601,6 @@ def _run_lanes(runs, interruptible, stop):
     return out
 
 
-__all__ = ["simulate", "simulate_batch", "prepare_run", "run_prepared", "Trajectory", "loop_config", "initial_state", "draw_random",
+__all__ = ["simulate", "simulate_batch", "prepare_run", "run_prepared", "Trajectory",
+           "loop_config", "initial_state", "draw_random",
            "STATUSES", "EXIT_CODES"]

@@ -31,9 +31,9 @@ from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIE
                       onboard_measurements_into, predict_step_t, saturate_inplace,
                       true_position_body_t, usbl_fix_into)
 from .usbl import fix_from_geometry
-from .vehicle import N_PLANT, plant_derivative_into, plant_rates
+from .vehicle import N_PLANT, plant_rates
 from .plant_full import (ACT_FINS, LOG_COLUMNS, N_ACT, N_FINS, N_SCRATCH, PLANT_FULL,
-                         allocate, applied_for_log, full_rates, move_fins, rk4_full_inplace)
+                         applied_for_log, full_rates)
 
 CONTINUOUS = 0
 SAMPLED = 1

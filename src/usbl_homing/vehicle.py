@@ -129,7 +129,8 @@ class Vehicle:
         return float(r)
 
     def arrays(self):
-        M, Minv, J, Jinv = self.M.copy(), np.linalg.inv(self.M), self.J.copy(), np.linalg.inv(self.J)
+        M, J = self.M.copy(), self.J.copy()
+        Minv, Jinv = np.linalg.inv(self.M), np.linalg.inv(self.J)
         lin, quad, r_B = self.linear_damping.copy(), self.quadratic_damping.copy(), self.r_B.copy()
         flat = np.concatenate([M.ravel(), Minv.ravel(), J.ravel(), Jinv.ravel(), lin, quad, r_B,
                                [self.weight_N, self.buoyancy_N]]).astype(float)
