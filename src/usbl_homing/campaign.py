@@ -384,12 +384,11 @@ def _run_local(sc, items, keep, log_period, workers, take, stop, runs):
     """Threads, each stepping a batch of runs at a time: the compiled kernel releases the
     GIL, so W threads run W batches at once."""
     workers = workers or os.cpu_count() or 1
-    size = batch_size(runs, workers)
-    batches = _batches(items, size)
-    # Compile (or load the cache) once, before the threads start.
-    first = None if stop.is_set() else next(batches, None)
+    # Compile (or load the cache) once, before the threads start: one run alone.
+    first = None if stop.is_set() else next(items, None)
     if first is not None:
-        _take_finished(take, _local(sc, first, keep, log_period, stop.abort))
+        _take_finished(take, _local(sc, [first], keep, log_period, stop.abort))
+    batches = _batches(items, batch_size(runs - 1, workers))
     with ThreadPoolExecutor(max_workers=workers) as pool:
         pending = set()
 

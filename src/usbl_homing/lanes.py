@@ -199,7 +199,7 @@ def advance_lanes(b, cfg, vehs, rngs, log, step_end):
     work = np.empty((5, N_PLANT))
     scratch = np.empty(N_SCRATCH)
     vc = np.empty(3)
-    veh0 = vehs[0]  # the accelerometer alone reads a lane's own plant vehicle
+    veh0 = borrowed(vehs[0])  # the accelerometer alone reads a lane's own plant vehicle
     constant_current = True
     for j in range(n):
         lane = slot_lane[j]
