@@ -199,6 +199,11 @@ def advance_lanes(b, cfg, vehs, rngs, log, step_end):
     work = np.empty((5, N_PLANT))
     scratch = np.empty(N_SCRATCH)
     vc = np.empty(3)
+    # each lane's next log step (step % log_every == 0), kept as a count: no division per
+    # lane and step
+    next_log = np.empty(log_every.shape[0], dtype=np.int64)
+    for lane in range(log_every.shape[0]):
+        next_log[lane] = (step + log_every[lane] - 1) // log_every[lane] * log_every[lane]
     veh0 = borrowed(vehs[0])  # the accelerometer alone reads a lane's own plant vehicle
     constant_current = True
     for j in range(n):
@@ -216,8 +221,8 @@ def advance_lanes(b, cfg, vehs, rngs, log, step_end):
         j = n - 1
         while j >= 0:  # downwards: a lane that ends takes the last slot's lane (already done)
             lane = slot_lane[j]
-            if not (common or (blink[lane, 0] > 0.5 and t >= blink[lane, 2])
-                    or step % log_every[lane] == 0):
+            log_now = step == next_log[lane]
+            if not (common or log_now or (blink[lane, 0] > 0.5 and t >= blink[lane, 2])):
                 j -= 1
                 continue
             link = blink[lane]
@@ -256,7 +261,9 @@ def advance_lanes(b, cfg, vehs, rngs, log, step_end):
                         metrics[M_PEAK + i] = a
             if step >= n_steps:
                 done = True
-            if (step % log_every[lane] == 0 or done) and log_rows[lane] < log_cap[lane]:
+            if log_now:
+                next_log[lane] += log_every[lane]
+            if (log_now or done) and log_rows[lane] < log_cap[lane]:
                 st = RunState(X=X, q_ref=bq_ref[lane], metrics=metrics, link=link, tau=tau,
                               z=bz[lane], aux=aux, counters=bcounters[lane],
                               act=bact[lane], law_state=blaw[lane])
