@@ -23,7 +23,7 @@ from . import vec3 as V
 from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
 from .homing import _guard_current, law_arrays, law_core
 from .observer import observer_rate, observer_step_t
-from .rotations import (euler_zyx_from_rotmat, norm3, quat_to_rotmat,
+from .rotations import (euler_zyx_tuple, norm3, quat_to_rotmat,
                         quat_to_rotmat_into, rotate_tuple)
 from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED,
                       M_PATH, M_PEAK, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
@@ -457,10 +457,9 @@ def write_row(log, row, t, st, target, current_table, current_mode):
     temporaries)."""
     X, tau, z, aux = st.X, st.tau, st.z, st.aux
     R = quat_to_rotmat(X[3:7])
-    vc = np.empty(3)
-    current_into(t, current_table, vc)
+    vc = current_derivatives(t, current_table)[0]
     vcb = V.mtv(R, vc)
-    eul = euler_zyx_from_rotmat(R)
+    eul = euler_zyx_tuple(R)
     out = log[row]
     out[0] = t
     for i in range(7):
@@ -791,6 +790,8 @@ def continuous_kernel(st, cc, log, step_end, full):
     target, usbl, table, current_mode = cfg.target, cfg.usbl, cfg.current_table, cfg.current_mode
     estimate_rate, k_obs, gains, veh_law = cfg.estimate_rate, cfg.k_obs, cfg.gains, cfg.veh_law
     plant_params, act_model = cfg.plant_params, cfg.act_model
+    # the next log step (step % log_every == 0) as a count: no 64-bit division per step
+    next_log = (step + log_every - 1) // log_every * log_every
     while True:
         t = step * dt
         tau, q, z, V2, rho, e, guarded, v_c = evaluate_fields(
@@ -806,7 +807,10 @@ def continuous_kernel(st, cc, log, step_end, full):
         keep_belief(aux, e, True, guarded, v_c, gains)
         done, status = termination(step, t, X, rho, V2, stop_radius, stop_confirmations,
                                    n_steps, counters, metrics)
-        if (step % log_every == 0 or done) and row < log.shape[0]:
+        log_now = step == next_log
+        if log_now:
+            next_log += log_every
+        if (log_now or done) and row < log.shape[0]:
             if full is None:
                 log_command(act, tau_held)
             else:
