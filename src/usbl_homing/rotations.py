@@ -9,7 +9,7 @@ Conventions (pinned by tests against ``scipy.spatial.transform.Rotation``):
 
 import numpy as np
 
-from ._jit import njit, njit_internal
+from ._jit import njit, njit_inline, njit_internal
 
 
 @njit
@@ -78,20 +78,22 @@ def quat_normalize(q):
     return q / np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
 
 
+@njit_inline
+def rotmat_entries(w, x, y, z):
+    """The nine entries (R00, R01, ..., R22, row by row) of the rotation matrix of the unit
+    quaternion (w, x, y, z), body to NED; inlined into its callers (the plant's kinematics in
+    the SIMD lane loop, the fix's geometry)."""
+    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
 @njit_internal
 def quat_to_rotmat_into(q, R):
     """Rotation matrix of a unit quaternion (body to NED) into the 3x3 array R; ``q`` any
     4-sequence (an array, or a tuple: nothing allocated)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    R[0, 1] = 2.0 * (x * y - w * z)
-    R[0, 2] = 2.0 * (x * z + w * y)
-    R[1, 0] = 2.0 * (x * y + w * z)
-    R[1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    R[1, 2] = 2.0 * (y * z - w * x)
-    R[2, 0] = 2.0 * (x * z - w * y)
-    R[2, 1] = 2.0 * (y * z + w * x)
-    R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+    R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2] = \
+        rotmat_entries(q[0], q[1], q[2], q[3])
 
 
 @njit

@@ -14,7 +14,8 @@ import numpy as np
 from . import vec3 as V
 from ._jit import njit
 from .rotations import (dot3, euler_zyx_tuple, matmul3, matTvec, norm3, quat_to_rotmat,
-                        quat_to_rotmat_into, rotmat_from_euler_zyx_into, solve3)
+                        quat_to_rotmat_into, rotmat_entries, rotmat_from_euler_zyx_into,
+                        solve3)
 from .usbl import (estimate_position, measure, position_from_direction_t, times_into,
                    times_product)
 from .vehicle import linear_acceleration
@@ -125,16 +126,7 @@ def true_position_body(X, target):
 @njit
 def true_position_body_t(X, target):
     """The target in the body frame, Rᵀ(target - p), as a tuple (nothing allocated)."""
-    qw, qx, qy, qz = X[3], X[4], X[5], X[6]
-    R00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    R01 = 2.0 * (qx * qy - qw * qz)
-    R02 = 2.0 * (qx * qz + qw * qy)
-    R10 = 2.0 * (qx * qy + qw * qz)
-    R11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    R12 = 2.0 * (qy * qz - qw * qx)
-    R20 = 2.0 * (qx * qz - qw * qy)
-    R21 = 2.0 * (qy * qz + qw * qx)
-    R22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    R00, R01, R02, R10, R11, R12, R20, R21, R22 = rotmat_entries(X[3], X[4], X[5], X[6])
     d0, d1, d2 = target[0] - X[0], target[1] - X[1], target[2] - X[2]
     return (R00 * d0 + R10 * d1 + R20 * d2, R01 * d0 + R11 * d1 + R21 * d2,
             R02 * d0 + R12 * d1 + R22 * d2)

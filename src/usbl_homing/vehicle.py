@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._jit import njit, njit_inline
-from .rotations import cross, dot3, matvec
+from .rotations import cross, dot3, matvec, rotmat_entries
 
 # Index ranges into the plant state.
 POS = slice(0, 3)
@@ -210,16 +210,7 @@ def kinematics_at(xs, xo, vc, vo, out, oo, st):
     qw, qx, qy, qz = xs[xo + 3 * st], xs[xo + 4 * st], xs[xo + 5 * st], xs[xo + 6 * st]
     u, v, w = xs[xo + 7 * st], xs[xo + 8 * st], xs[xo + 9 * st]
     p, q, r = xs[xo + 10 * st], xs[xo + 11 * st], xs[xo + 12 * st]
-    # R(q), body to NED
-    R00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    R01 = 2.0 * (qx * qy - qw * qz)
-    R02 = 2.0 * (qx * qz + qw * qy)
-    R10 = 2.0 * (qx * qy + qw * qz)
-    R11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    R12 = 2.0 * (qy * qz - qw * qx)
-    R20 = 2.0 * (qx * qz - qw * qy)
-    R21 = 2.0 * (qy * qz + qw * qx)
-    R22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    R00, R01, R02, R10, R11, R12, R20, R21, R22 = rotmat_entries(qw, qx, qy, qz)  # body to NED
     out[oo] = R00 * u + R01 * v + R02 * w + vc[vo]
     out[oo + st] = R10 * u + R11 * v + R12 * w + vc[vo + st]
     out[oo + 2 * st] = R20 * u + R21 * v + R22 * w + vc[vo + 2 * st]
