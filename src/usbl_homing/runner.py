@@ -105,6 +105,7 @@ def loop_config(sc, rng=None, current_table=None, vehicle=None):
 
 
 _PLAIN = {}
+_PLAIN_LOCK = threading.RLock()  # campaign threads set runs up concurrently
 
 
 def _plain(f):
@@ -119,20 +120,21 @@ def _plain(f):
 
     if not isinstance(f, CPUDispatcher):
         return f
-    if f in _PLAIN:
-        return _PLAIN[f]
-    py = f.py_func
-    glb = {}
-    plain = types.FunctionType(py.__code__, glb, py.__name__, py.__defaults__,
-                               py.__closure__)
-    _PLAIN[f] = plain
-    for name, value in py.__globals__.items():
-        if isinstance(value, CPUDispatcher):
-            value = _plain(value)
-        elif isinstance(value, types.ModuleType) and value.__name__.startswith(__package__):
-            value = _PlainModule(value)
-        glb[name] = value
-    return plain
+    with _PLAIN_LOCK:  # a version is published whole (its globals filled) to other threads
+        if f in _PLAIN:
+            return _PLAIN[f]
+        py = f.py_func
+        glb = {}
+        plain = types.FunctionType(py.__code__, glb, py.__name__, py.__defaults__,
+                                   py.__closure__)
+        _PLAIN[f] = plain  # before its globals: a function may call itself
+        for name, value in py.__globals__.items():
+            if isinstance(value, CPUDispatcher):
+                value = _plain(value)
+            elif isinstance(value, types.ModuleType) and value.__name__.startswith(__package__):
+                value = _PlainModule(value)
+            glb[name] = value
+        return plain
 
 
 class _PlainModule:
