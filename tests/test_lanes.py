@@ -158,3 +158,20 @@ def test_set_up_runs_uncompiled_with_the_compiled_arithmetic():
             e_true = matTvec(R0, p.cfg.target - X[0:3])
             e, _, _ = estimate_position(*measure(e_true, p.cfg.usbl), p.cfg.usbl)
             np.testing.assert_array_equal(e, X[16:19])
+
+
+def test_set_up_from_many_threads_at_once():
+    """Campaign threads set runs up concurrently: the plain versions are built once, whole,
+    and every thread's initial state equals the serial one."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import usbl_homing.runner as runner
+
+    sc = load_scenario("monte-carlo")
+    seeds = [run_seed(8, k) for k in range(16)]
+    serial = [prepare_run(sc, s).state.X for s in seeds]
+    runner._PLAIN.clear()
+    with ThreadPoolExecutor(max_workers=8) as pool:
+        threaded = list(pool.map(lambda s: prepare_run(sc, s).state.X, seeds))
+    for a, b in zip(serial, threaded):
+        np.testing.assert_array_equal(a, b)
