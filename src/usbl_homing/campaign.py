@@ -108,12 +108,6 @@ def run_batch(sc, items, keep=(), log_period=None, stop=None):
     return [out[index] for index, _ in items]
 
 
-def run_one(sc, index, seed, keep_positions=False, log_period=None, stop=None):
-    """One run of a campaign (``run_batch`` of one): its row, positions and log."""
-    return run_batch(sc, [(index, seed)], {index} if keep_positions else (), log_period,
-                     stop)[0]
-
-
 def run_chunk(source, items, keep, log_period):
     """A chunk of runs ``items = [(index, seed), ...]`` of the scenario ``source`` (a parsed
     TOML dict, so that it travels to other processes), run as batches; for Dask workers."""
