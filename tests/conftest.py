@@ -1,4 +1,8 @@
 import dataclasses
+import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -6,6 +10,16 @@ import pytest
 from usbl_homing.runner import simulate
 from usbl_homing.scenario import load_scenario
 from usbl_homing.usbl import ReceiverArray
+
+def uncompiled_json(code, timeout=600):
+    """Run ``code`` in a fresh interpreter with NUMBA_DISABLE_JIT=1 (numba's own switch: every
+    kernel as plain Python) and return what its last printed line holds, as JSON."""
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, timeout=timeout)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
 
 Z_COLUMNS = ["z1", "z2", "z3_x", "z3_y", "z3_z", "z4_x", "z4_y", "z4_z"]
 

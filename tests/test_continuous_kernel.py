@@ -3,14 +3,11 @@ own no reference (``_jit.borrowed``), the plant specialisation, the current's se
 search, slicing, and the uncompiled path against the compiled one."""
 
 import dataclasses
-import json
-import os
-import subprocess
-import sys
 
 import numba
 import numpy as np
 import pytest
+from conftest import uncompiled_json
 
 from usbl_homing._jit import borrowed
 from usbl_homing.plant_full import PLANT_FULL
@@ -110,11 +107,7 @@ def test_uncompiled_continuous_run_equals_the_compiled_one():
             "from usbl_homing.runner import simulate;"
             "t = simulate(dataclasses.replace(load_scenario('paper-1'), t_max=2.0));"
             "print(json.dumps(t.data.tolist()))")
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                         text=True, timeout=600)
-    assert out.returncode == 0, out.stderr[-2000:]
-    plain = np.array(json.loads(out.stdout.strip().splitlines()[-1]))
+    plain = np.array(uncompiled_json(code))
     compiled = simulate(dataclasses.replace(load_scenario("paper-1"), t_max=2.0)).data
     assert plain.shape == compiled.shape
     assert np.array_equal(plain, compiled)

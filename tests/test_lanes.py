@@ -3,12 +3,10 @@ bit, whatever the other lanes do (end sooner or later, time out, diverge, fail t
 and the campaign's run k is ``simulate(sc, seed_k)``."""
 
 import dataclasses
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from conftest import uncompiled_json
 
 from usbl_homing.campaign import run_batch, run_campaign, run_seed
 from usbl_homing.lanes import LANES
@@ -118,11 +116,7 @@ def test_uncompiled_engine_runs_and_agrees():
             "sc = dataclasses.replace(load_scenario('paper-3'), t_max=3.0);"
             "t = simulate_batch(sc, [1, 2]);"
             "print(json.dumps([x.final_state.tolist() for x in t]))")
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                         text=True, timeout=600)
-    assert out.returncode == 0, out.stderr[-2000:]
-    plain = np.array(__import__("json").loads(out.stdout.strip().splitlines()[-1]))
+    plain = np.array(uncompiled_json(code))
     sc = paper3(3.0)
     compiled = np.array([t.final_state for t in simulate_batch(sc, [1, 2])])
     np.testing.assert_allclose(plain, compiled, rtol=1e-12, atol=1e-12)

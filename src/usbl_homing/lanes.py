@@ -65,20 +65,17 @@ def new_batch(states, targets, tables, params, log_every, log_cap):
         raise ValueError(f"a batch holds 1 to {LANES} runs, got {n}")
     stack = {name: np.ascontiguousarray(np.stack([getattr(st, name) for st in states]))
              for name in RunState._fields}
-    rows = max(t.shape[0] for t in tables)
-    padded = np.empty((n, rows, 13))
+    longest = max(t.shape[0] for t in tables)
+    padded = np.empty((n, longest, 13))
     for i, t in enumerate(tables):
         padded[i, :t.shape[0]] = t
         padded[i, t.shape[0]:] = t[-1]
     S = np.zeros(N_ROWS * LANES)
-    for j, st in enumerate(states):
-        for r in range(N_PLANT):
-            S[(R_X + r) * LANES + j] = st.X[r]
-        for r in range(N_PARAMS):
-            S[(R_P + r) * LANES + j] = params[j][r]
-        for r in range(4):
-            S[(R_EFFORT + r) * LANES + j] = st.metrics[M_EFFORT + r]
-        S[R_PATH * LANES + j] = st.aux[A_PATH]
+    rows = S.reshape(N_ROWS, LANES)  # a view: row r, lane j
+    rows[R_X:R_X + N_PLANT, :n] = stack["X"][:, :N_PLANT].T
+    rows[R_P:R_P + N_PARAMS, :n] = np.stack(params).T
+    rows[R_EFFORT:R_EFFORT + 4, :n] = stack["metrics"][:, M_EFFORT:M_EFFORT + 4].T
+    rows[R_PATH, :n] = stack["aux"][:, A_PATH]
     cap = np.asarray(log_cap, dtype=np.int64)
     return Batch(S=S, k=np.zeros(N_PLANT * LANES),
                  slot_lane=np.arange(LANES, dtype=np.int64),
