@@ -50,10 +50,13 @@ def test_continuous_config_holds_the_loop_config_fields():
             assert cc.plant_params is cfg.veh_plant.flat
         elif name == "act_model":
             assert cc.act_model == cfg.act.model
-        elif name in ("usbl", "veh_law"):  # the fields the fix and the law read, the same objects
-            part = getattr(cc, name)
-            for field in part._fields:
-                assert getattr(part, field) is getattr(getattr(cfg, name), field)
+        elif name in ("usbl", "gains", "veh_law"):  # records: the fields the fix and law read
+            part = getattr(cc, name)[0]
+            assert part.dtype.names
+            for field in part.dtype.names:
+                value = getattr(getattr(cfg, name), field)
+                assert np.shape(getattr(part, field)) == np.shape(value)
+                np.testing.assert_array_equal(getattr(part, field), value)
         else:
             assert getattr(cc, name) is getattr(cfg, name)
     assert full_or_none(cfg) is None  # the reduced plant: the full one is not compiled

@@ -270,10 +270,26 @@ def test_direction_matrix_is_minus_VS_pseudo_inverse(name, sound_speed):
         np.testing.assert_allclose(G @ (-H @ d / sound_speed), d, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("name", list(ARRAYS))
+def test_plane_wave_map_is_eqs_3_and_4_composed(name):
+    """The continuous loop's noise-free plane-wave fix applies G B T to the direction (T d:
+    the receivers' times, eq. 3): the identity up to rounding, for every valid array, and on
+    random directions the same as (G B) t from the times one by one."""
+    ra = ReceiverArray(ARRAYS[name], sound_speed_mps=1480.0)
+    arr = ra.arrays()
+    A = arr.plane_wave_map
+    np.testing.assert_allclose(A, np.eye(3), rtol=0, atol=1e-12)
+    rng = np.random.default_rng(12)
+    for d in random_unit_vectors(rng):
+        t = -(ra.receivers_m @ d) / 1480.0
+        np.testing.assert_allclose(A @ d, arr.GB @ t, rtol=0, atol=1e-13)
+
+
 @pytest.mark.parametrize("model", ["plane-wave", "spherical"])
 def test_fix_from_arrival_times_equals_the_136_pair_estimator(model):
-    """The continuous loop's fix from the 17 times of arrival, (G B) t, against eq. (4) on
-    the 136 TDOA pairs, Δ = B t: the same fix up to rounding, over random geometries with a
+    """The continuous loop's fix (spherical: from the 17 times of arrival, (G B) t; plane
+    wave: G B T d, ``test_plane_wave_map_is_eqs_3_and_4_composed``) against eq. (4) on the
+    136 TDOA pairs, Δ = B t: the same fix up to rounding, over random geometries with a
     lever arm; and nothing but the scratch times is written."""
     from usbl_homing.usbl import fix_from_geometry
     rng = np.random.default_rng(31)

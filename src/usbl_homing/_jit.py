@@ -6,6 +6,7 @@ Every numerical kernel is a plain function over float64 arrays and scalars, deco
 """
 
 import numba
+import numpy as np
 
 njit = numba.njit(cache=True, nogil=True)
 
@@ -31,6 +32,19 @@ def quotient(a, b):
     """a / b with NumPy's semantics (x / 0 is ±inf or nan, no ZeroDivisionError), as the
     array divisions that scalar code replaces: a diverging run ends as "diverged"."""
     return a / b
+
+
+def record(**fields):
+    """A record holding copies of ``fields`` (scalars and fixed-shape arrays), as a 1-element
+    record array: its item ``[0]`` reads ``.name`` in Python and in compiled code, where a
+    call passes it as one pointer. A namedtuple of arrays is passed field by field (about 8
+    machine words an array: the law's vehicle, gains and the fix's array are ~100 words a
+    call, 0.03 µs of each evaluation of the continuous loop)."""
+    dtype = np.dtype([(name, np.asarray(v).dtype, np.shape(v)) for name, v in fields.items()])
+    out = np.zeros(1, dtype).view(np.recarray)
+    for name, v in fields.items():
+        out[name][0] = v
+    return out
 
 
 def _borrow_value(context, builder, ty, value):

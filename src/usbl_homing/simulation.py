@@ -18,7 +18,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import borrowed, njit, njit_inline, njit_internal, quotient
+from ._jit import borrowed, njit, njit_inline, njit_internal, quotient, record
 from . import vec3 as V
 from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
 from .homing import _guard_current, law_arrays, law_core
@@ -724,30 +724,28 @@ def new_run_state(X0, q_ref0):
                     law_state=np.zeros(N_BASELINE_STATE))
 
 
-# The LoopConfig fields the continuous kernel uses (plant_params: veh_plant.flat; usbl and
-# veh_law as FixArrays and LawVehicle): its compiled entry unboxes these ~17 arrays instead of
-# the LoopConfig's ~50 (compile time, and Python's dispatch of each slice).
+# The LoopConfig fields the continuous kernel uses (plant_params: veh_plant.flat; usbl, gains
+# and veh_law as records of the fields the fix and the law read, ``_jit.record``): its compiled
+# entry unboxes a dozen arrays instead of the LoopConfig's ~50 (compile time, and Python's
+# dispatch of each slice), and each evaluation is passed the records as pointers.
 ContinuousConfig = namedtuple("ContinuousConfig", [
     "target", "usbl", "current_table", "current_mode", "estimate_rate", "k_obs", "gains",
     "veh_law", "plant_params", "act_model", "dt", "log_every", "n_steps", "stop_radius",
     "stop_confirmations"])
-
-
-# The array fields the noise-free fix reads (``usbl.fix_from_geometry``): a record passed to a
-# call is passed field by field, so the continuous loop takes these 3 arrays, not UsblArrays' 6.
-FixArrays = namedtuple("FixArrays", ["receivers", "GB", "mount", "sound_speed", "model"])
-# Likewise the law's vehicle parameters that ``homing.law_core`` reads (6 arrays, not 8).
-LawVehicle = namedtuple("LawVehicle", ["M", "Minv", "J", "lin", "quad", "r_B", "W", "B"])
+FIX_FIELDS = ("receivers", "GB", "plane_wave_map", "mount", "sound_speed", "model")
+LAW_FIELDS = ("M", "Minv", "J", "lin", "quad", "r_B", "W", "B")
+GAIN_FIELDS = ("k1", "K2", "K3", "Vd", "current_limit")
 
 
 def continuous_config(cfg):
-    """The ContinuousConfig of a LoopConfig (views of its arrays, nothing copied)."""
-    u, law = cfg.usbl, cfg.veh_law
+    """The ContinuousConfig of a LoopConfig (the records hold copies of the fields they
+    name; the other arrays are the LoopConfig's own)."""
+    def pick(part, names):
+        return record(**{name: getattr(part, name) for name in names})
     return ContinuousConfig(
-        target=cfg.target, usbl=FixArrays(u.receivers, u.GB, u.mount, u.sound_speed, u.model),
-        current_table=cfg.current_table, current_mode=cfg.current_mode,
-        estimate_rate=cfg.estimate_rate, k_obs=cfg.k_obs, gains=cfg.gains,
-        veh_law=LawVehicle(*(getattr(law, name) for name in LawVehicle._fields)),
+        target=cfg.target, usbl=pick(cfg.usbl, FIX_FIELDS), current_table=cfg.current_table,
+        current_mode=cfg.current_mode, estimate_rate=cfg.estimate_rate, k_obs=cfg.k_obs,
+        gains=pick(cfg.gains, GAIN_FIELDS), veh_law=pick(cfg.veh_law, LAW_FIELDS),
         plant_params=cfg.veh_plant.flat, act_model=cfg.act.model, dt=cfg.dt,
         log_every=cfg.log_every, n_steps=cfg.n_steps, stop_radius=cfg.stop_radius,
         stop_confirmations=cfg.stop_confirmations)
@@ -775,20 +773,21 @@ def continuous_kernel(st, cc, log, step_end, full):
     itself is tested). The loop runs on views of every array that count no references
     (``_jit.borrowed``): st, cc, log and full belong to the caller, and the scratch ``work``
     is kept alive until the loop ends."""
-    work = continuous_work(cc.usbl.receivers.shape[0])
+    work = continuous_work(cc.usbl[0].receivers.shape[0])
     w, cfg, full_arrays = borrowed(work), borrowed(cc), borrowed(full)
     X, q_ref, metrics, aux, counters = borrowed((st.X, st.q_ref, st.metrics, st.aux,
                                                  st.counters))
     tau_held, z_held, act, log = borrowed((st.tau, st.z, st.act, log))
     st = borrowed(st)
-    row = 0
+    row = np.int64(0)  # not Literal[int](0): numba would compile write_row for both
     step = counters[C_STEP]
     p_old = w.p_old
     log_every, dt = cfg.log_every, cfg.dt
     stop_radius, stop_confirmations, n_steps = cfg.stop_radius, cfg.stop_confirmations, cfg.n_steps
-    # the fields the loop uses, unpacked once (see ``evaluate_fields``)
-    target, usbl, table, current_mode = cfg.target, cfg.usbl, cfg.current_table, cfg.current_mode
-    estimate_rate, k_obs, gains, veh_law = cfg.estimate_rate, cfg.k_obs, cfg.gains, cfg.veh_law
+    # the fields the loop uses, unpacked once (see ``evaluate_fields``); the records' items
+    target, table, current_mode = cfg.target, cfg.current_table, cfg.current_mode
+    estimate_rate, k_obs = cfg.estimate_rate, cfg.k_obs
+    usbl, gains, veh_law = cfg.usbl[0], cfg.gains[0], cfg.veh_law[0]
     plant_params, act_model = cfg.plant_params, cfg.act_model
     # the next log step (step % log_every == 0) as a count: no 64-bit division per step
     next_log = (step + log_every - 1) // log_every * log_every

@@ -25,7 +25,8 @@ MEASUREMENT_MODELS = {"plane-wave": PLANE_WAVE, "spherical": SPHERICAL}
 
 UsblArrays = namedtuple(
     "UsblArrays",
-    ["receivers", "pair_i", "pair_j", "H_R", "G", "GB", "mount", "sound_speed", "model"],
+    ["receivers", "pair_i", "pair_j", "H_R", "G", "GB", "plane_wave_map", "mount", "sound_speed",
+     "model"],
 )
 
 
@@ -157,9 +158,11 @@ class ReceiverArray:
         B = np.zeros((i.size, self.n_receivers))  # Δ = B t: TDOA from times of arrival
         B[np.arange(i.size), i] = 1.0
         B[np.arange(i.size), j] = -1.0
+        GB = np.ascontiguousarray(G @ B)
         return UsblArrays(
             receivers=self.receivers_m.copy(), pair_i=i, pair_j=j, H_R=self.H_R,
-            G=G, GB=np.ascontiguousarray(G @ B), mount=self.mount_m.copy(),
+            G=G, GB=GB, plane_wave_map=GB @ (-self.receivers_m / self.sound_speed_mps),
+            mount=self.mount_m.copy(),
             sound_speed=self.sound_speed_mps,
             model=MEASUREMENT_MODELS[self.measurement_model],
         )
@@ -221,13 +224,23 @@ def times_into(e_a, usbl, t):
 
 @njit_inline
 def fix_from_geometry(e_body, usbl, t):
-    """The noise-free fix of a transponder at ``e_body`` (body frame) from the receivers'
-    times of arrival (``t``: N floats of scratch) in the G·B form of
-    ``estimate_position_from_times``; tuples (e, d, ρ), nothing allocated. Equal to
-    ``estimate_position(*measure(e_body, usbl), usbl)`` up to rounding."""
+    """The noise-free fix of a transponder at ``e_body`` (body frame), as
+    ``estimate_position(*measure(e_body, usbl), usbl)`` up to rounding; tuples (e, d, ρ),
+    nothing allocated. Spherical model: the receivers' times of arrival (``t``: N floats of
+    scratch) in the G·B form of ``estimate_position_from_times``. Plane-wave model: the times
+    are linear in the direction d, t = T d with T = -[r_i]ᵀ/V_S (eq. 3), so eqs. (3)-(4)
+    compose to the 3x3 map G B T (``plane_wave_map``, the identity up to rounding for
+    non-coplanar receivers), applied to d."""
     m = usbl.mount
     e_a = (e_body[0] - m[0], e_body[1] - m[1], e_body[2] - m[2])
     rho_a = np.sqrt(e_a[0] * e_a[0] + e_a[1] * e_a[1] + e_a[2] * e_a[2])
+    if usbl.model == PLANE_WAVE:
+        d = (quotient(e_a[0], rho_a), quotient(e_a[1], rho_a), quotient(e_a[2], rho_a))
+        A = usbl.plane_wave_map
+        d_a = (A[0, 0] * d[0] + A[0, 1] * d[1] + A[0, 2] * d[2],
+               A[1, 0] * d[0] + A[1, 1] * d[1] + A[1, 2] * d[2],
+               A[2, 0] * d[0] + A[2, 1] * d[1] + A[2, 2] * d[2])
+        return position_from_direction_t(d_a, rho_a, m)
     times_into(e_a, usbl, t)
     return position_from_direction_t(times_product(usbl.GB, t), rho_a, m)
 
