@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 from conftest import uncompiled_json
 
-from usbl_homing._jit import borrowed
+from usbl_homing._jit import borrowed, record
 from usbl_homing.plant_full import PLANT_FULL
 from usbl_homing.runner import loop_config, simulate
 from usbl_homing.scenario import load_scenario
-from usbl_homing.simulation import (ContinuousConfig, current_derivatives, current_pieces,
-                                    full_or_none, continuous_config)
+from usbl_homing.simulation import (ContinuousConfig, KernelRecords, current_derivatives,
+                                    current_pieces, full_or_none, continuous_config,
+                                    kernel_records)
 from usbl_homing.vehicle import VehicleArrays
 
 
@@ -41,6 +42,37 @@ def test_borrowed_views_share_memory_and_keep_values():
     assert isinstance(veh, VehicleArrays)
 
 
+@numba.njit
+def _read_record(recs):
+    r = recs[0]
+    return r.M[1, 2] + r.lin[4] + r.W, r.n, r.flag
+
+
+def test_a_record_holds_copies_read_alike_compiled_and_in_python():
+    M, lin = np.arange(9.0).reshape(3, 3), np.linspace(0.0, 1.0, 6)
+    recs = record(M=M, lin=lin, W=2.5, n=7, flag=True)
+    M[1, 2] = -1.0  # a copy: the record keeps the value it was given
+    r = recs[0]
+    assert r.M[1, 2] == 5.0 and r.M.shape == (3, 3) and r.lin.shape == (6,)
+    assert _read_record(recs) == (5.0 + lin[4] + 2.5, 7, True)
+    assert _read_record.py_func(recs) == _read_record(recs)
+    with pytest.raises(ValueError, match="'flat'"):
+        record(flat=np.zeros(3))
+
+
+def test_kernel_records_hold_the_loop_config_fields_as_it_is_now():
+    """The sampled kernel's records are built from the LoopConfig at each call: a replaced
+    field is what they hold."""
+    cfg = loop_config(load_scenario("paper-3"))
+    cfg = cfg._replace(sensors=cfg.sensors._replace(gate_sigmas=1.25))
+    recs = kernel_records(cfg)
+    assert recs.sensors[0].gate_sigmas == 1.25
+    for name in KernelRecords._fields:
+        part, value = getattr(recs, name)[0], getattr(cfg, name)
+        for field in part.dtype.names:
+            np.testing.assert_array_equal(getattr(part, field), getattr(value, field))
+
+
 def test_continuous_config_holds_the_loop_config_fields():
     cfg = loop_config(load_scenario("paper-1"))
     cc = continuous_config(cfg)
@@ -52,7 +84,8 @@ def test_continuous_config_holds_the_loop_config_fields():
             assert cc.act_model == cfg.act.model
         elif name in ("usbl", "gains", "veh_law"):  # records: the fields the fix and law read
             part = getattr(cc, name)[0]
-            assert part.dtype.names
+            names = set(getattr(cfg, name)._fields) - ({"flat"} if name == "veh_law" else set())
+            assert set(part.dtype.names) == names
             for field in part.dtype.names:
                 value = getattr(getattr(cfg, name), field)
                 assert np.shape(getattr(part, field)) == np.shape(value)

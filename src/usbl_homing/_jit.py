@@ -40,6 +40,9 @@ def record(**fields):
     call passes it as one pointer. A namedtuple of arrays is passed field by field (about 8
     machine words an array: the law's vehicle, gains and the fix's array are ~100 words a
     call, 0.03 µs of each evaluation of the continuous loop)."""
+    for name in fields:
+        if hasattr(np.record, name):  # e.g. "flat": numpy's attribute would hide the field
+            raise ValueError(f"record field {name!r} is a numpy.record attribute")
     dtype = np.dtype([(name, np.asarray(v).dtype, np.shape(v)) for name, v in fields.items()])
     out = np.zeros(1, dtype).view(np.recarray)
     for name, v in fields.items():

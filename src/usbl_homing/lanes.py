@@ -156,11 +156,12 @@ def _put_back(b, slot, lane):
 
 
 @njit
-def advance_lanes(b, cfg, vehs, rngs, log, step_end):
+def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
     """Advance every running lane of batch ``b`` from the batch's step up to ``step_end``
     (or until all have ended): pings, fixes and the law at their instants, the command held
     over the plant steps between, each lane's log rows into its region of ``log``. ``vehs``,
-    ``rngs``: typed lists of each lane's plant VehicleArrays and numpy Generator.
+    ``rngs``: typed lists of each lane's plant VehicleArrays and numpy Generator; ``recs``:
+    ``simulation.kernel_records(cfg)``, the LoopConfig fields that calls pass on, as records.
     A lane has ended when its ``counters[C_STATUS] != RUNNING``."""
     L = LANES
     # The batch and the shared inputs as views that own no reference (``_jit.borrowed``):
@@ -168,7 +169,7 @@ def advance_lanes(b, cfg, vehs, rngs, log, step_end):
     # at every lane's every instant. The caller keeps them alive; the scratch arrays below
     # are the kernel's own.
     b = borrowed(b)
-    cfg = borrowed(cfg)
+    cfg, recs = borrowed(cfg), borrowed(recs)
     S, k, slot_lane = b.S, b.k, b.slot_lane
     # the batch's arrays, unpacked once
     bX, bq_ref, bmetrics, blink, btau, bz = b.X, b.q_ref, b.metrics, b.link, b.tau, b.z
@@ -180,14 +181,14 @@ def advance_lanes(b, cfg, vehs, rngs, log, step_end):
         return
     step = b.counters[slot_lane[0], C_STEP]
     dt, control_steps, n_steps = cfg.dt, cfg.control_steps, cfg.n_steps
-    sensors, usbl, usbl_true = cfg.sensors, cfg.usbl, cfg.usbl_true
+    sensors, usbl, usbl_true = recs.sensors[0], recs.usbl[0], recs.usbl_true[0]
     ping_steps = sensors.ping_steps if sensors.ping_steps > 0 else control_steps
     stop_radius, stop_confirmations = cfg.stop_radius, cfg.stop_confirmations
     full = cfg.plant_model == PLANT_FULL
     fins_on = cfg.act.model == ACT_FINS
     T = control_steps * dt
     current_mode, estimate_rate, law = cfg.current_mode, cfg.estimate_rate, cfg.law
-    gains, veh_law, baseline, k_obs = cfg.gains, cfg.veh_law, cfg.baseline, cfg.k_obs
+    gains, veh_law, baseline, k_obs = recs.gains[0], recs.veh_law[0], cfg.baseline, cfg.k_obs
     sound_speed = usbl.sound_speed
     plant_model, act_model, full_arrays, act_arrays = (cfg.plant_model, cfg.act.model, cfg.full,
                                                        cfg.act)

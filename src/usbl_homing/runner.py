@@ -16,7 +16,7 @@ from .lanes import LANES, advance_lanes, lane_state, new_batch
 from .simulation import (BELIEVED_INSIDE, C_STATUS, C_STEP, COLUMNS, CURRENT_MODES,
                          ESTIMATE_RATES, MODES, N_STATE, NOT_FINITE, RUNNING, SAMPLED, TIME_OUT,
                          LoopConfig, RunState, advance_continuous, current_at, current_pieces,
-                         new_run_state, write_row)
+                         kernel_records, new_run_state, write_row)
 from .checks import check_start
 from .plant_full import loop_arrays
 from .scenario import POLAR_START, CurrentWarning, ScenarioError
@@ -580,10 +580,11 @@ def _run_lanes(runs, interruptible, stop):
                   [p.cfg.log_every for p in runs], caps)
     vehs = List([p.cfg.veh_plant for p in runs])
     rngs = List([p.rng for p in runs])
+    recs = kernel_records(cfg)
     buf = np.empty((int(sum(caps)), len(COLUMNS)))
 
     def advance_slice(step_end):
-        advance_lanes(b, cfg, vehs, rngs, buf, step_end)
+        advance_lanes(b, cfg, recs, vehs, rngs, buf, step_end)
         return int(b.counters[b.slot_lane[0], C_STEP]), b.n_running[0] == 0
 
     with StopOnSignals(active=interruptible) as flag:

@@ -724,28 +724,50 @@ def new_run_state(X0, q_ref0):
                     law_state=np.zeros(N_BASELINE_STATE))
 
 
+def record_of(parts, names=None):
+    """A namedtuple of scalars and arrays (UsblArrays, SensorConfig, GainArrays,
+    VehicleArrays) as a record of copies of its fields (``_jit.record``), which the kernels
+    read as they read the namedtuple: a call passes a record as one pointer, a namedtuple of
+    arrays field by field (about 8 machine words an array, ~100 words for the law's vehicle
+    and gains, and as many for an array's). Built from the LoopConfig at each kernel call,
+    so it always holds the LoopConfig's values. ``names``: the fields to keep (all)."""
+    return record(**{name: getattr(parts, name) for name in (names or parts._fields)})
+
+
+# The records the sampled kernel (``lanes.advance_lanes``) reads for the LoopConfig's fields
+# of these names.
+KernelRecords = namedtuple("KernelRecords", ["usbl", "usbl_true", "sensors", "gains",
+                                             "veh_law"])
+
+
+# The law's vehicle fields (``homing.law_core``; VehicleArrays.flat would be hidden by
+# numpy.record.flat, and the law does not read it).
+LAW_FIELDS = ("M", "Minv", "J", "Jinv", "lin", "quad", "r_B", "W", "B")
+
+
+def kernel_records(cfg):
+    """The KernelRecords of a LoopConfig (``record_of`` each field)."""
+    return KernelRecords(usbl=record_of(cfg.usbl), usbl_true=record_of(cfg.usbl_true),
+                         sensors=record_of(cfg.sensors), gains=record_of(cfg.gains),
+                         veh_law=record_of(cfg.veh_law, LAW_FIELDS))
+
+
 # The LoopConfig fields the continuous kernel uses (plant_params: veh_plant.flat; usbl, gains
-# and veh_law as records of the fields the fix and the law read, ``_jit.record``): its compiled
-# entry unboxes a dozen arrays instead of the LoopConfig's ~50 (compile time, and Python's
-# dispatch of each slice), and each evaluation is passed the records as pointers.
+# and veh_law as records, ``record_of``): its compiled entry unboxes a dozen arrays instead of
+# the LoopConfig's ~50 (compile time, and Python's dispatch of each slice).
 ContinuousConfig = namedtuple("ContinuousConfig", [
     "target", "usbl", "current_table", "current_mode", "estimate_rate", "k_obs", "gains",
     "veh_law", "plant_params", "act_model", "dt", "log_every", "n_steps", "stop_radius",
     "stop_confirmations"])
-FIX_FIELDS = ("receivers", "GB", "plane_wave_map", "mount", "sound_speed", "model")
-LAW_FIELDS = ("M", "Minv", "J", "lin", "quad", "r_B", "W", "B")
-GAIN_FIELDS = ("k1", "K2", "K3", "Vd", "current_limit")
 
 
 def continuous_config(cfg):
-    """The ContinuousConfig of a LoopConfig (the records hold copies of the fields they
-    name; the other arrays are the LoopConfig's own)."""
-    def pick(part, names):
-        return record(**{name: getattr(part, name) for name in names})
+    """The ContinuousConfig of a LoopConfig (the records hold copies of its fields; the other
+    arrays are the LoopConfig's own)."""
     return ContinuousConfig(
-        target=cfg.target, usbl=pick(cfg.usbl, FIX_FIELDS), current_table=cfg.current_table,
+        target=cfg.target, usbl=record_of(cfg.usbl), current_table=cfg.current_table,
         current_mode=cfg.current_mode, estimate_rate=cfg.estimate_rate, k_obs=cfg.k_obs,
-        gains=pick(cfg.gains, GAIN_FIELDS), veh_law=pick(cfg.veh_law, LAW_FIELDS),
+        gains=record_of(cfg.gains), veh_law=record_of(cfg.veh_law, LAW_FIELDS),
         plant_params=cfg.veh_plant.flat, act_model=cfg.act.model, dt=cfg.dt,
         log_every=cfg.log_every, n_steps=cfg.n_steps, stop_radius=cfg.stop_radius,
         stop_confirmations=cfg.stop_confirmations)
