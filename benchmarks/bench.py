@@ -82,6 +82,8 @@ traj = simulate(sc)
 log_bytes = traj.data.nbytes
 out = {"rows": traj.data.shape[0], "log_mb": log_bytes / 1e6}
 with tempfile.TemporaryDirectory() as d:
+    if sys.argv[1] == "csv":  # compile the CSV writer or load its cache, untimed
+        write_csv(Path(d) / "warm.csv", traj.data[:100], engine="numba")
     t = time.perf_counter(); write_npz(Path(d) / "run.npz", traj); out["npz_s"] = time.perf_counter() - t
     if sys.argv[1] == "csv":
         t = time.perf_counter(); write_csv(Path(d) / "run.csv", traj); out["csv_s"] = time.perf_counter() - t
@@ -134,7 +136,7 @@ def main():
           f"one run at a time {lanes['single']:.2f} s: batching {gain:.2f}x "
           f"({lanes['steps'] / lanes['batch']:,.0f} vehicle-steps/s per thread)")
 
-    cont = child(env, "paper-1", "full", repeat=3)
+    cont = child(env, "paper-1", "full", repeat=5)
     rate = cont["steps"] / cont["wall"]
     print(f"[2] paper-1, continuous mode: {rate:,.0f} plant steps/s ({cont['steps']} steps in "
           f"{cont['wall']:.2f} s); goal 1e6: {rate / 1e6:.2f}x of it, {verdict(rate >= 1e6)}")

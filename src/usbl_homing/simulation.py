@@ -198,8 +198,8 @@ def current_at(t, table):
 @njit_inline
 def sense_into(X, target, usbl, R, times):
     """Noise-free sensors and the USBL fix at closed-loop state X, allocating nothing: the
-    attitude into R (3x3), the fix from the receivers' times of arrival (``times``: scratch)
-    by eqs. (4), (24) in the G·B form (``usbl.fix_from_geometry``). Returns (e, d, rho).
+    attitude into R (3x3), the fix by eqs. (3)-(4), (24) (``usbl.fix_from_geometry``:
+    ``times``, scratch for the spherical model's times of arrival). Returns (e, d, rho).
     Inlined, with the fix, into its one call in the continuous loop (``evaluate_fields``)."""
     quat_to_rotmat_into((X[3], X[4], X[5], X[6]), R)
     e_true = V.mtv(R, (target[0] - X[0], target[1] - X[1], target[2] - X[2]))
