@@ -38,8 +38,8 @@ def record(**fields):
     """A record holding copies of ``fields`` (scalars and fixed-shape arrays), as a 1-element
     record array: its item ``[0]`` reads ``.name`` in Python and in compiled code, where a
     call passes it as one pointer. A namedtuple of arrays is passed field by field (about 8
-    machine words an array: the law's vehicle, gains and the fix's array are ~100 words a
-    call, 0.03 µs of each evaluation of the continuous loop)."""
+    machine words an array: the law's vehicle and gains are ~100 words a call, the fix's
+    array as many; about 0.05 µs of each evaluation of the continuous loop)."""
     for name in fields:
         if hasattr(np.record, name):  # e.g. "flat": numpy's attribute would hide the field
             raise ValueError(f"record field {name!r} is a numpy.record attribute")

@@ -740,8 +740,8 @@ KernelRecords = namedtuple("KernelRecords", ["usbl", "usbl_true", "sensors", "ga
                                              "veh_law"])
 
 
-# The law's vehicle fields (``homing.law_core``; VehicleArrays.flat would be hidden by
-# numpy.record.flat, and the law does not read it).
+# The law's vehicle as a record: every VehicleArrays field but ``flat``, which
+# numpy.record.flat would hide (``homing.law_core`` does not read it).
 LAW_FIELDS = ("M", "Minv", "J", "Jinv", "lin", "quad", "r_B", "W", "B")
 
 
