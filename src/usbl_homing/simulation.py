@@ -377,6 +377,17 @@ def rk4_closed_loop_inplace(t, X, q_ref, dt, cfg, w):
 
 
 @njit_inline
+def rk4_finish(x, acc, n, dt):
+    """The end of an RK4 step in place: x[:n] += dt/6 (k1 + 2 k2 + 2 k3 + k4), ``acc`` the
+    weighted sum, then the quaternion x[3:7] renormalised."""
+    for i in range(n):
+        x[i] += dt / 6.0 * acc[i]
+    q = np.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
+    for i in range(3, 7):
+        x[i] = quotient(x[i], q)
+
+
+@njit_inline
 def rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate_rate, k_obs,
                     gains, veh_law, plant_params, full, w):
     """One RK4 step of the whole continuous loop, in place, with ``w.k1`` = Ẋ at (t, X)
@@ -399,11 +410,7 @@ def rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate
         else:
             for i in range(N_STATE):
                 acc[i] += k[i]
-    for i in range(N_STATE):
-        X[i] += dt / 6.0 * acc[i]
-    n = np.sqrt(X[3] * X[3] + X[4] * X[4] + X[5] * X[5] + X[6] * X[6])
-    for i in range(3, 7):
-        X[i] = quotient(X[i], n)
+    rk4_finish(X, acc, N_STATE, dt)
 
 
 @njit
@@ -436,11 +443,7 @@ def rk4_plant_inplace(x, tau, dt, veh, current_ned, work):
         for i in range(N_PLANT):
             acc[i] += weight * k[i]
             xt[i] = x[i] + h * k[i]
-    for i in range(N_PLANT):
-        x[i] += dt / 6.0 * acc[i]
-    n = np.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
-    for i in range(3, 7):
-        x[i] = quotient(x[i], n)
+    rk4_finish(x, acc, N_PLANT, dt)
 
 
 @njit
