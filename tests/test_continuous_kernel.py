@@ -43,6 +43,23 @@ def test_borrowed_views_share_memory_and_keep_values():
 
 
 @numba.njit
+def _draw_through_view(rng, n):
+    r = borrowed(rng)
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = r.standard_normal()
+    return out
+
+
+def test_a_borrowed_generator_draws_from_the_generator_itself():
+    """A Generator's view (the lanes' kernel draws each lane's noise through one) gives
+    numpy's own stream, and advances the Generator it views."""
+    g, ref = np.random.default_rng(5), np.random.default_rng(5)
+    np.testing.assert_array_equal(_draw_through_view(g, 25), ref.standard_normal(25))
+    assert g.standard_normal() == ref.standard_normal()
+
+
+@numba.njit
 def _read_record(recs):
     r = recs[0]
     return r.M[1, 2] + r.lin[4] + r.W, r.n, r.flag

@@ -51,14 +51,21 @@ def record(**fields):
 
 
 def _borrow_value(context, builder, ty, value):
-    """``value`` of numba type ``ty`` with every array in it (recursively through tuples and
-    namedtuples) replaced by a view of the same memory that owns no reference."""
+    """``value`` of numba type ``ty`` with every array and numpy Generator in it (recursively
+    through tuples and namedtuples) replaced by a view of the same memory that owns no
+    reference."""
     from numba.core import types
     if isinstance(ty, types.Array):
         ary = context.make_array(ty)(context, builder, value=value)
         ary.meminfo = context.get_constant_null(types.MemInfoPointer(ty.dtype))
         ary.parent = context.get_constant_null(types.pyobject)
         return ary._getvalue()
+    if isinstance(ty, types.NumPyRandomGeneratorType):  # its draws use the bit generator only
+        from numba.core import cgutils
+        gen = cgutils.create_struct_proxy(ty)(context, builder, value=value)
+        gen.meminfo = context.get_constant_null(types.MemInfoPointer(types.voidptr))
+        gen.parent = context.get_constant_null(types.pyobject)
+        return gen._getvalue()
     if isinstance(ty, types.BaseTuple) and len(ty) > 0:
         items = [_borrow_value(context, builder, t, builder.extract_value(value, i))
                  for i, t in enumerate(ty)]
@@ -75,8 +82,8 @@ else:
 
     @intrinsic
     def borrowed(typingctx, x):
-        """``x`` (an array, or a record of arrays such as a LoopConfig or RunState) with its
-        arrays as views that own no reference: numba counts references of every array a
+        """``x`` (an array, a numpy Generator, or a record of arrays such as a LoopConfig or
+        RunState) with its arrays and generators as views that own no reference: numba counts references of every array a
         function takes or passes on (an atomic add and subtract each: 58 % of a continuous
         step before), and skips the count of an array without an owner. The caller must
         keep the owner alive while the views are used: use it only on a kernel's arguments,

@@ -28,7 +28,7 @@ from .plant_full import ACT_FINS, N_SCRATCH, PLANT_FULL, allocate, move_fins, rk
 from .sensors import M_EFFORT, M_PATH, M_PEAK
 from .simulation import (A_PATH, A_RHO, A_V2, C_STATUS, C_STEP, TIME_OUT,
                          RunState, control_instant, current_into, current_step_mean, deliver,
-                         log_actuators, ping, termination, write_row)
+                         keep_alive, log_actuators, ping, termination, write_row)
 from .vehicle import N_PARAMS, N_PLANT, plant_rates_at
 
 LANES = 64  # lanes per block: the row stride of the block (a constant: the lane loop is SIMD)
@@ -192,14 +192,13 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
     sound_speed = usbl.sound_speed
     plant_model, act_model, full_arrays, act_arrays = (cfg.plant_model, cfg.act.model, cfg.full,
                                                        cfg.act)
-    R_m = np.empty((3, 3))
-    times = np.empty(usbl_true.receivers.shape[0])
-    work = np.empty((5, N_PLANT))
-    scratch = np.empty(N_SCRATCH)
-    vc = np.empty(3)
+    # the kernel's scratch, used through views that own no reference (``owned`` is kept
+    # alive to the end): a local array passed to a call is counted, atomically, each time
+    owned = (np.empty((3, 3)), np.empty(usbl_true.receivers.shape[0]), np.empty((5, N_PLANT)),
+             np.empty(N_SCRATCH), np.empty(3), np.empty(log_every.shape[0], dtype=np.int64))
+    R_m, times, work, scratch, vc, next_log = borrowed(owned)
     # each lane's next log step (step % log_every == 0), kept as a count: no division per
     # lane and step
-    next_log = np.empty(log_every.shape[0], dtype=np.int64)
     for lane in range(log_every.shape[0]):
         next_log[lane] = (step + log_every[lane] - 1) // log_every[lane] * log_every[lane]
     veh0 = borrowed(vehs[0])  # the accelerometer alone reads a lane's own plant vehicle
@@ -227,7 +226,7 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
             X, metrics, tau, aux = bX[lane], bmetrics[lane], btau[lane], baux[lane]
             for i in range(N_PLANT):
                 X[i] = S[(R_X + i) * L + j]
-            rng = rngs[lane]
+            rng = borrowed(rngs[lane])  # its calls count no references either
             target = targets[lane]
             table = tables[lane, :table_rows[lane]]
             done = False
@@ -282,7 +281,7 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
             j -= 1
         b.n_running[0] = n
         if n == 0:
-            return
+            break
         # one plant step for every running lane, the command held
         for i in range(3):
             for j in range(n):
@@ -316,4 +315,5 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
             for j in range(n):
                 _put_back(b, j, slot_lane[j])
                 bcounters[slot_lane[j], C_STEP] = step
-            return
+            break
+    keep_alive(owned)
