@@ -100,7 +100,7 @@ def quat_to_rotmat_into(q, R):
 def quat_to_rotmat(q):
     """Rotation matrix of a unit quaternion (body to NED)."""
     R = np.empty((3, 3))
-    quat_to_rotmat_into(q, R)
+    quat_to_rotmat_into((q[0], q[1], q[2], q[3]), R)  # the hot path's signature: compiled once
     return R
 
 
