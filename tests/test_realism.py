@@ -221,6 +221,33 @@ def test_gate_statistic_is_chi_square(paper3):
     assert abs(acc_mean - 0.608) < 0.04  # g² = 3/2: P(χ²₃ <= 3) = 0.608
 
 
+def test_gate_decides_as_numpy_computes_the_statistic(paper3):
+    """The gate's νᵀ S⁻¹ ν <= g² against the same S built with numpy and solved by
+    np.linalg.solve (S = 2 (ρ² P C_d P + (V_S σ_r)² d dᵀ) + floor² I), on random
+    predictions and fixes, cases at the threshold (within 1e-9) left out."""
+    cfg = loop_config(with_realism(paper3, gate="innovation"))
+    s, vs = cfg.sensors, cfg.usbl.sound_speed
+    rng = np.random.default_rng(21)
+    decided = accepted = 0
+    for _ in range(2000):
+        e_pred = rng.normal(size=3) * rng.uniform(1.0, 800.0)
+        e_fix = e_pred + rng.normal(size=3) * rng.uniform(0.01, 30.0)
+        rho = np.linalg.norm(e_pred)
+        d = e_pred / rho
+        P = np.eye(3) - np.outer(d, d)
+        S = 2.0 * (rho ** 2 * P @ s.dir_cov @ P + (vs * s.range_time_sigma) ** 2 * np.outer(d, d))
+        S += s.gate_floor_m ** 2 * np.eye(3)
+        nu = e_fix - e_pred
+        q = nu @ np.linalg.solve(S, nu)
+        g2 = s.gate_sigmas ** 2
+        if abs(q - g2) > 1e-9 * g2:
+            assert gate(e_fix, e_pred, cfg) == (q <= g2)
+            assert gate(tuple(e_fix), tuple(e_pred), cfg) == (q <= g2)  # tuples, as the loop
+            decided += 1
+            accepted += q <= g2
+    assert decided > 1900 and 100 < accepted < decided - 100  # both outcomes, often
+
+
 def test_sound_speed_error_and_misalignment(paper3):
     """A 1 % sound-speed error scales the range by c_assumed / c_true; a mounting
     misalignment R_m turns the measured direction by R_mᵀ (noise-free)."""

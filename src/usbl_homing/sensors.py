@@ -12,10 +12,9 @@ from collections import namedtuple
 import numpy as np
 
 from . import vec3 as V
-from ._jit import njit
-from .rotations import (dot3, euler_zyx_tuple, matmul3, matTvec, norm3, quat_to_rotmat,
-                        quat_to_rotmat_into, rotmat_entries, rotmat_from_euler_zyx_into,
-                        solve3)
+from ._jit import njit, quotient
+from .rotations import (euler_zyx_tuple, matTvec, norm3, quat_to_rotmat, quat_to_rotmat_into,
+                        rotmat_entries, rotmat_from_euler_zyx_into)
 from .usbl import (estimate_position, measure, position_from_direction_t, times_into,
                    times_product)
 from .vehicle import linear_acceleration
@@ -181,23 +180,63 @@ def gate_accepts(e_fix, e_pred, s, sound_speed):
     the fix's own covariance (the prediction ê, fed by earlier fixes through the observer's
     fast gain, errs about as much) plus gate_floor_m² I: the fix's covariance is
     ρ² P C_d P (differential mode, P = I - d dᵀ, C_d from ``direction_covariance``) plus
-    (V_S σ_range)² d dᵀ (common mode). ``s``: the SensorConfig; ``sound_speed``: assumed."""
-    nu = e_fix - e_pred
+    (V_S σ_range)² d dᵀ (common mode). ``s``: the SensorConfig; ``sound_speed``: assumed.
+    Vectors as arrays or tuples; 3x3 matrices as tuples of rows, nothing allocated."""
+    nu = (e_fix[0] - e_pred[0], e_fix[1] - e_pred[1], e_fix[2] - e_pred[2])
     rho = norm3(e_pred)
-    d = e_pred / rho
-    P = np.eye(3)
-    for i in range(3):
-        for j in range(3):
-            P[i, j] -= d[i] * d[j]
+    d = (quotient(e_pred[0], rho), quotient(e_pred[1], rho), quotient(e_pred[2], rho))
+    P = ((1.0 - d[0] * d[0], 0.0 - d[0] * d[1], 0.0 - d[0] * d[2]),
+         (0.0 - d[1] * d[0], 1.0 - d[1] * d[1], 0.0 - d[1] * d[2]),
+         (0.0 - d[2] * d[0], 0.0 - d[2] * d[1], 1.0 - d[2] * d[2]))
+    C = s.dir_cov
+    PCP = _times3(_times3(P, ((C[0, 0], C[0, 1], C[0, 2]), (C[1, 0], C[1, 1], C[1, 2]),
+                              (C[2, 0], C[2, 1], C[2, 2]))), P)
     sr = sound_speed * s.range_time_sigma
-    PCP = matmul3(matmul3(P, s.dir_cov), P)
-    S = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            S[i, j] = 2.0 * (rho * rho * PCP[i, j] + sr * sr * d[i] * d[j])
-        S[i, i] += s.gate_floor_m * s.gate_floor_m
-    q = dot3(nu, solve3(S, nu))
+    f = s.gate_floor_m * s.gate_floor_m
+    S = ((_covariance_entry(rho, PCP, sr, d, 0, 0) + f, _covariance_entry(rho, PCP, sr, d, 0, 1),
+          _covariance_entry(rho, PCP, sr, d, 0, 2)),
+         (_covariance_entry(rho, PCP, sr, d, 1, 0), _covariance_entry(rho, PCP, sr, d, 1, 1) + f,
+          _covariance_entry(rho, PCP, sr, d, 1, 2)),
+         (_covariance_entry(rho, PCP, sr, d, 2, 0), _covariance_entry(rho, PCP, sr, d, 2, 1),
+          _covariance_entry(rho, PCP, sr, d, 2, 2) + f))
+    x = _solve3(S, nu)
+    q = nu[0] * x[0] + nu[1] * x[1] + nu[2] * x[2]
     return q <= s.gate_sigmas * s.gate_sigmas
+
+
+@njit
+def _covariance_entry(rho, PCP, sr, d, i, j):
+    return 2.0 * (rho * rho * PCP[i][j] + sr * sr * d[i] * d[j])
+
+
+@njit
+def _entry3(A, B, i, j):
+    return A[i][0] * B[0][j] + A[i][1] * B[1][j] + A[i][2] * B[2][j]
+
+
+@njit
+def _times3(A, B):
+    """A B for 3x3 matrices as tuples of rows (``rotations.matmul3``'s arithmetic)."""
+    return ((_entry3(A, B, 0, 0), _entry3(A, B, 0, 1), _entry3(A, B, 0, 2)),
+            (_entry3(A, B, 1, 0), _entry3(A, B, 1, 1), _entry3(A, B, 1, 2)),
+            (_entry3(A, B, 2, 0), _entry3(A, B, 2, 1), _entry3(A, B, 2, 2)))
+
+
+@njit
+def _det3(M):
+    return (M[0][0] * (M[1][1] * M[2][2] - M[1][2] * M[2][1])
+            - M[0][1] * (M[1][0] * M[2][2] - M[1][2] * M[2][0])
+            + M[0][2] * (M[1][0] * M[2][1] - M[1][1] * M[2][0]))
+
+
+@njit
+def _solve3(A, b):
+    """x with A x = b by Cramer's rule (``rotations.solve3``'s arithmetic), A as rows."""
+    det = _det3(A)
+    x0 = _det3(((b[0], A[0][1], A[0][2]), (b[1], A[1][1], A[1][2]), (b[2], A[2][1], A[2][2])))
+    x1 = _det3(((A[0][0], b[0], A[0][2]), (A[1][0], b[1], A[1][2]), (A[2][0], b[2], A[2][2])))
+    x2 = _det3(((A[0][0], A[0][1], b[0]), (A[1][0], A[1][1], b[1]), (A[2][0], A[2][1], b[2])))
+    return (x0 / det, x1 / det, x2 / det)
 
 
 @njit

@@ -567,7 +567,7 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, table, veh, rng, 
             e_fix = V.add(e_fix, V.scale(age, V.sub(V.sub(V.neg(v_r), v_c),
                                                     V.cross(omega, e_fix))))
         accept = True
-        if s.gate and not gate_accepts(V.arr(e_fix), X[16:19], s, sound_speed):
+        if s.gate and not gate_accepts(e_fix, (X[16], X[17], X[18]), s, sound_speed):
             link[10] += 1
             accept = link[10] > s.gate_max_rejections  # re-acquire after a run of rejections
         if accept:
