@@ -300,30 +300,3 @@ def minimal_rotation(a, b):
         axis = axis / norm3(axis)
         return rotation_vector_to_rotmat(np.pi * axis)
     return rotation_vector_to_rotmat(axis / s * np.arctan2(s, c))
-
-
-@njit
-def matmul3(A, B):
-    """A B for 3x3 matrices (no BLAS: the kernels must not need SciPy)."""
-    C = np.zeros((3, 3))
-    for i in range(3):
-        for j in range(3):
-            C[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
-    return C
-
-
-@njit
-def solve3(A, b):
-    """x with A x = b for a nonsingular 3x3 A (Cramer's rule)."""
-    det = (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
-           - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
-           + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
-    x = np.empty(3)
-    for k in range(3):
-        M = A.copy()
-        for i in range(3):
-            M[i, k] = b[i]
-        x[k] = (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
-                - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
-                + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0])) / det
-    return x

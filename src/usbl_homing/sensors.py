@@ -188,9 +188,7 @@ def gate_accepts(e_fix, e_pred, s, sound_speed):
     P = ((1.0 - d[0] * d[0], 0.0 - d[0] * d[1], 0.0 - d[0] * d[2]),
          (0.0 - d[1] * d[0], 1.0 - d[1] * d[1], 0.0 - d[1] * d[2]),
          (0.0 - d[2] * d[0], 0.0 - d[2] * d[1], 1.0 - d[2] * d[2]))
-    C = s.dir_cov
-    PCP = _times3(_times3(P, ((C[0, 0], C[0, 1], C[0, 2]), (C[1, 0], C[1, 1], C[1, 2]),
-                              (C[2, 0], C[2, 1], C[2, 2]))), P)
+    PCP = V.mm(V.mm(P, V.rows(s.dir_cov)), P)
     sr = sound_speed * s.range_time_sigma
     f = s.gate_floor_m * s.gate_floor_m
     S = ((_covariance_entry(rho, PCP, sr, d, 0, 0) + f, _covariance_entry(rho, PCP, sr, d, 0, 1),
@@ -199,44 +197,13 @@ def gate_accepts(e_fix, e_pred, s, sound_speed):
           _covariance_entry(rho, PCP, sr, d, 1, 2)),
          (_covariance_entry(rho, PCP, sr, d, 2, 0), _covariance_entry(rho, PCP, sr, d, 2, 1),
           _covariance_entry(rho, PCP, sr, d, 2, 2) + f))
-    x = _solve3(S, nu)
-    q = nu[0] * x[0] + nu[1] * x[1] + nu[2] * x[2]
+    q = V.dot(nu, V.solve(S, nu))
     return q <= s.gate_sigmas * s.gate_sigmas
 
 
 @njit
 def _covariance_entry(rho, PCP, sr, d, i, j):
     return 2.0 * (rho * rho * PCP[i][j] + sr * sr * d[i] * d[j])
-
-
-@njit
-def _entry3(A, B, i, j):
-    return A[i][0] * B[0][j] + A[i][1] * B[1][j] + A[i][2] * B[2][j]
-
-
-@njit
-def _times3(A, B):
-    """A B for 3x3 matrices as tuples of rows (``rotations.matmul3``'s arithmetic)."""
-    return ((_entry3(A, B, 0, 0), _entry3(A, B, 0, 1), _entry3(A, B, 0, 2)),
-            (_entry3(A, B, 1, 0), _entry3(A, B, 1, 1), _entry3(A, B, 1, 2)),
-            (_entry3(A, B, 2, 0), _entry3(A, B, 2, 1), _entry3(A, B, 2, 2)))
-
-
-@njit
-def _det3(M):
-    return (M[0][0] * (M[1][1] * M[2][2] - M[1][2] * M[2][1])
-            - M[0][1] * (M[1][0] * M[2][2] - M[1][2] * M[2][0])
-            + M[0][2] * (M[1][0] * M[2][1] - M[1][1] * M[2][0]))
-
-
-@njit
-def _solve3(A, b):
-    """x with A x = b by Cramer's rule (``rotations.solve3``'s arithmetic), A as rows."""
-    det = _det3(A)
-    x0 = _det3(((b[0], A[0][1], A[0][2]), (b[1], A[1][1], A[1][2]), (b[2], A[2][1], A[2][2])))
-    x1 = _det3(((A[0][0], b[0], A[0][2]), (A[1][0], b[1], A[1][2]), (A[2][0], b[2], A[2][2])))
-    x2 = _det3(((A[0][0], A[0][1], b[0]), (A[1][0], A[1][1], b[1]), (A[2][0], A[2][1], b[2])))
-    return (x0 / det, x1 / det, x2 / det)
 
 
 @njit

@@ -31,7 +31,7 @@ from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIE
                       onboard_measurements_into, predict_step_t, saturate_inplace,
                       true_position_body_t, usbl_fix_into)
 from .usbl import fix_from_geometry
-from .vehicle import N_PLANT, plant_rates
+from .vehicle import N_PLANT, VehicleArrays, plant_rates
 from .plant_full import (ACT_FINS, LOG_COLUMNS, N_ACT, N_FINS, N_SCRATCH, PLANT_FULL,
                          applied_for_log, full_rates)
 
@@ -729,11 +729,9 @@ def new_run_state(X0, q_ref0):
 
 def record_of(parts, names=None):
     """A namedtuple of scalars and arrays (UsblArrays, SensorConfig, GainArrays,
-    VehicleArrays) as a record of copies of its fields (``_jit.record``), which the kernels
-    read as they read the namedtuple: a call passes a record as one pointer, a namedtuple of
-    arrays field by field (about 8 machine words an array, ~100 words for the law's vehicle
-    and gains, and as many for an array's). Built from the LoopConfig at each kernel call,
-    so it always holds the LoopConfig's values. ``names``: the fields to keep (all)."""
+    VehicleArrays) as a ``_jit.record`` of copies of its fields (``names``: those to keep,
+    default all), which the kernels read as they read the namedtuple. Built from the
+    LoopConfig at each kernel call, so it always holds the LoopConfig's values."""
     return record(**{name: getattr(parts, name) for name in (names or parts._fields)})
 
 
@@ -745,7 +743,7 @@ KernelRecords = namedtuple("KernelRecords", ["usbl", "usbl_true", "sensors", "ga
 
 # The law's vehicle as a record: every VehicleArrays field but ``flat``, which
 # numpy.record.flat would hide (``homing.law_core`` does not read it).
-LAW_FIELDS = ("M", "Minv", "J", "Jinv", "lin", "quad", "r_B", "W", "B")
+LAW_FIELDS = tuple(name for name in VehicleArrays._fields if name != "flat")
 
 
 def kernel_records(cfg):

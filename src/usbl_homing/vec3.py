@@ -86,6 +86,43 @@ def row(A, i):
     return (A[i, 0], A[i, 1], A[i, 2])
 
 
+@njit_internal
+def rows(A):
+    """A 3x3 array as a tuple of its rows (the matrices below)."""
+    return ((A[0, 0], A[0, 1], A[0, 2]), (A[1, 0], A[1, 1], A[1, 2]), (A[2, 0], A[2, 1], A[2, 2]))
+
+
+@njit_internal
+def _mm_entry(A, B, i, j):
+    return A[i][0] * B[0][j] + A[i][1] * B[1][j] + A[i][2] * B[2][j]
+
+
+@njit_internal
+def mm(A, B):
+    """A B for 3x3 matrices as tuples of rows."""
+    return ((_mm_entry(A, B, 0, 0), _mm_entry(A, B, 0, 1), _mm_entry(A, B, 0, 2)),
+            (_mm_entry(A, B, 1, 0), _mm_entry(A, B, 1, 1), _mm_entry(A, B, 1, 2)),
+            (_mm_entry(A, B, 2, 0), _mm_entry(A, B, 2, 1), _mm_entry(A, B, 2, 2)))
+
+
+@njit_internal
+def det(M):
+    """det M for a 3x3 matrix as a tuple of rows (the first row's cofactors)."""
+    return (M[0][0] * (M[1][1] * M[2][2] - M[1][2] * M[2][1])
+            - M[0][1] * (M[1][0] * M[2][2] - M[1][2] * M[2][0])
+            + M[0][2] * (M[1][0] * M[2][1] - M[1][1] * M[2][0]))
+
+
+@njit_internal
+def solve(A, b):
+    """x with A x = b for a nonsingular 3x3 A (tuple of rows), by Cramer's rule."""
+    d = det(A)
+    x0 = det(((b[0], A[0][1], A[0][2]), (b[1], A[1][1], A[1][2]), (b[2], A[2][1], A[2][2])))
+    x1 = det(((A[0][0], b[0], A[0][2]), (A[1][0], b[1], A[1][2]), (A[2][0], b[2], A[2][2])))
+    x2 = det(((A[0][0], A[0][1], b[0]), (A[1][0], A[1][1], b[1]), (A[2][0], A[2][1], b[2])))
+    return (x0 / d, x1 / d, x2 / d)
+
+
 @njit
 def rk4_combine(a, b, ka1, kb1, ka2, kb2, ka3, kb3, ka4, kb4, dt):
     """a + dt/6 (k1 + 2 k2 + 2 k3 + k4), and the same for b (tuples)."""
