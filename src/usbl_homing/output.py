@@ -168,7 +168,7 @@ def _two_product(a, b):
 def _digits17(a):
     """(n, k): a > 0 finite is n 10^(k-16) rounded to nearest, 10^16 <= n < 10^17."""
     m, e = math.frexp(a)
-    k = int(math.floor(math.log10(a)))  # the estimate may be one off: corrected below
+    k = int(math.floor((e - 1) * 0.30102999566398120))  # log10 2^(e-1) <= log10 a: k or k - 1
     while True:
         i = 16 - k - _Q_MIN
         p, err = _two_product(m, _P10_HI[i])
@@ -209,12 +209,11 @@ def _put17(out, pos, n):
 
 
 @njit_inline
-def _insert_point(out, pos, nd, dot):
-    """A decimal point after digit ``dot`` of the nd digits at out[pos:]; the new end."""
-    for j in range(pos + nd - 1, pos + dot, -1):
-        out[j + 1] = out[j]
-    out[pos + dot + 1] = 46
-    return pos + nd + 1
+def _shift_left(out, pos, dot):
+    """The ``dot`` digits at out[pos + 1:] moved to out[pos:] (the digits are written one
+    place to the right, so that a decimal point can follow the first ``dot`` of them)."""
+    for j in range(dot):
+        out[pos + j] = out[pos + 1 + j]
 
 
 @njit_inline
@@ -240,15 +239,27 @@ def _format_g17(x, out, pos):
         for _ in range(-k - 1):
             out[pos] = 48
             pos += 1
-    _put17(out, pos, n)
-    nd = 17
-    while out[pos + nd - 1] == 48:  # %g drops trailing zeros (the first digit is not 0)
-        nd -= 1
-    if -4 <= k < 0:
+        _put17(out, pos, n)
+        nd = 17
+        while out[pos + nd - 1] == 48:  # %g drops trailing zeros (the first digit is not 0)
+            nd -= 1
         return pos + nd
+    _put17(out, pos + 1, n)  # one place to the right: room for the point
+    nd = 17
+    while out[pos + nd] == 48:
+        nd -= 1
     if 0 <= k < 17:
-        return pos + k + 1 if nd <= k + 1 else _insert_point(out, pos, nd, k)
-    pos = _insert_point(out, pos, nd, 0) if nd > 1 else pos + 1
+        _shift_left(out, pos, k + 1)
+        if nd <= k + 1:  # an integer: its k + 1 digits
+            return pos + k + 1
+        out[pos + k + 1] = 46
+        return pos + nd + 1
+    out[pos] = out[pos + 1]  # d.ddde±xx, or de±xx
+    if nd > 1:
+        out[pos + 1] = 46
+        pos += nd + 1
+    else:
+        pos += 1
     out[pos] = 101  # e
     out[pos + 1] = 45 if k < 0 else 43
     k = abs(k)
