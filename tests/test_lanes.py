@@ -42,6 +42,22 @@ def test_lanes_equal_single_runs_ending_at_different_times():
         same_run(simulate(sc, seed=seed, log_every=k), traj)
 
 
+def test_the_accelerometer_reads_each_lanes_own_vehicle():
+    """Remark 3's accelerometer reads the lane's plant vehicle (a record per lane), which
+    paper-3 draws for each run (+-20 %): every lane equals its run alone."""
+    sc = paper3(60.0)
+    sc = dataclasses.replace(sc, realism=dataclasses.replace(sc.realism, use_accel=True,
+                                                             accel_sigma=0.01))
+    seeds = [run_seed(9, k) for k in range(5)]
+    batch = simulate_batch(sc, seeds)
+    assert len({t.plant_vehicle.M[0, 0] for t in batch}) == len(seeds)  # all different
+    for seed, traj in zip(seeds, batch):
+        same_run(simulate(sc, seed=seed), traj)
+    # the reading matters: without the accelerometer the same seeds run otherwise
+    plain = simulate(paper3(60.0), seed=seeds[1])
+    assert not np.array_equal(plain.final_state, batch[1].final_state)
+
+
 def test_more_runs_than_lanes_make_several_batches():
     sc = paper3(30.0)
     seeds = list(range(LANES + 3))

@@ -159,8 +159,9 @@ def _put_back(b, slot, lane):
 def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
     """Advance every running lane of batch ``b`` from the batch's step up to ``step_end``
     (or until all have ended): pings, fixes and the law at their instants, the command held
-    over the plant steps between, each lane's log rows into its region of ``log``. ``vehs``,
-    ``rngs``: typed lists of each lane's plant VehicleArrays and numpy Generator; ``recs``:
+    over the plant steps between, each lane's log rows into its region of ``log``. ``vehs``:
+    each lane's plant vehicle as a record (``simulation.records_of``, the law's fields, for
+    the accelerometer); ``rngs``: a typed list of each lane's numpy Generator; ``recs``:
     ``simulation.kernel_records(cfg)``, the LoopConfig fields that calls pass on, as records.
     A lane has ended when its ``counters[C_STATUS] != RUNNING``."""
     L = LANES
@@ -201,7 +202,6 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
     # lane and step
     for lane in range(log_every.shape[0]):
         next_log[lane] = (step + log_every[lane] - 1) // log_every[lane] * log_every[lane]
-    veh0 = borrowed(vehs[0])  # the accelerometer alone reads a lane's own plant vehicle
     constant_current = True
     for j in range(n):
         lane = slot_lane[j]
@@ -239,7 +239,7 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
             if at_control:
                 V2, rho = control_instant(
                     t, X, bq_ref[lane], tau, link, metrics, aux, table,
-                    vehs[lane] if sensors.use_accel else veh0, rng, blaw[lane], bz[lane], R_m,
+                    vehs[lane], rng, blaw[lane], bz[lane], R_m,
                     sensors, T, current_mode, estimate_rate, law, gains, veh_law, baseline,
                     k_obs, sound_speed)
                 if full:

@@ -735,6 +735,13 @@ def record_of(parts, names=None):
     return record(**{name: getattr(parts, name) for name in (names or parts._fields)})
 
 
+def records_of(parts_list, names=None):
+    """``record_of`` each of ``parts_list`` (namedtuples of one kind), as one record array:
+    item i is parts_list[i]'s record, read in compiled code as one pointer that no reference
+    count follows (a lane's plant vehicle in ``lanes.advance_lanes``)."""
+    return np.concatenate([record_of(p, names) for p in parts_list]).view(np.recarray)
+
+
 # The records the sampled kernel (``lanes.advance_lanes``) reads for the LoopConfig's fields
 # of these names.
 KernelRecords = namedtuple("KernelRecords", ["usbl", "usbl_true", "sensors", "gains",
