@@ -8,7 +8,8 @@ printed first).
    on one thread, 64 runs as one batch of lanes against the same runs one at a time;
 2. paper-1 in continuous mode, compiled: plant steps per second (goal >= 1e6);
 3. the README's first command in a fresh environment (an empty numba cache, compile
-   included) against a later process that loads the cache (goal <= 10 s);
+   included) against a later process that loads the cache (goal <= 10 s); and (3b) after a
+   reinstall of the same source, which loads the package's own cache (usbl_homing._cache);
 4. a 1e6-row run log written as run.csv and as run.npz, and the peak memory of the run and
    the write against the size of the log (goals: <= 3 s, <= 1.2x);
 5. one paper-3 run compiled against NUMBA_DISABLE_JIT=1 on the same first 60 s.
@@ -18,6 +19,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -150,6 +152,24 @@ def main():
     print(f"[3] `usbl-homing run paper-1` (figures included) in a fresh environment: "
           f"{first:.1f} s; with the cache: {second:.1f} s (ratio {first / second:.1f}x); goal "
           f"<= 10 s: {verdict(first <= 10)}")
+
+    # A reinstall: the package's source copied to a new path (new files, no __pycache__),
+    # twice, with the package's own cache (usbl_homing._cache) in an empty directory.
+    import usbl_homing
+    with tempfile.TemporaryDirectory() as tmp:
+        walls = []
+        for site in ("first", "second"):
+            shutil.copytree(os.path.dirname(usbl_homing.__file__),
+                            os.path.join(tmp, site, "usbl_homing"),
+                            ignore=shutil.ignore_patterns("__pycache__"))
+            env_site = {k: v for k, v in env.items() if k != "NUMBA_CACHE_DIR"}
+            env_site.update(PYTHONPATH=os.path.join(tmp, site),
+                            USBL_HOMING_CACHE_DIR=os.path.join(tmp, "cache"))
+            walls.append(float(subprocess.run([sys.executable, "-c", FIRST], env=env_site,
+                                              capture_output=True, text=True,
+                                              check=True).stdout))
+    print(f"[3b] the same after a reinstall of the same source (a new path, new files): "
+          f"{walls[1]:.1f} s, against {walls[0]:.1f} s for the first install")
 
     log = json.loads(subprocess.run([sys.executable, "-c", LOG, "npz" if args.quick else "csv"],
                                     env=env, capture_output=True, text=True,

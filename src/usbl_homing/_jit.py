@@ -1,12 +1,17 @@
 """One place that decides how the hot path is compiled.
 
 Every numerical kernel is a plain function over float64 arrays and scalars, decorated with
-``njit`` from here: compiled by numba with an on-disk cache, or left as pure Python when
+``njit`` from here: compiled by numba with an on-disk cache (``_cache``: in the user's cache
+directory, one per version of the package's source), or left as pure Python when
 ``NUMBA_DISABLE_JIT=1`` (numba's own switch) for debugging.
 """
 
 import numba
 import numpy as np
+
+from . import _cache
+
+_cache.install()  # compiled kernels kept across reinstalls (see _cache); before any decorating
 
 njit = numba.njit(cache=True, nogil=True)
 
