@@ -4,9 +4,9 @@ source (a new virtual environment, ``pip install --force-reinstall``, a CI run) 
 kernels instead of compiling them again.
 
 numba's default keeps them in ``__pycache__`` beside each installed file, which a reinstall
-deletes. The directory is named by a hash of every ``.py`` file of the package, not of each
-file alone: numba compiles a callee into its callers, so a change in one file must not leave
-a caller compiled with the old callee. Old versions beyond the last ``KEEP`` are removed.
+deletes. The directory is named by a hash of every file of the package, not of each file
+alone: numba compiles a callee into its callers, so a change in one file must not leave a
+caller compiled with the old callee. Old versions beyond the last ``KEEP`` are removed.
 
 ``NUMBA_CACHE_DIR`` still wins (numba's own setting, e.g. an empty one for a fresh
 environment); ``USBL_HOMING_CACHE_DIR`` moves this cache; a directory that cannot be written
@@ -26,10 +26,13 @@ KEEP = 3  # source versions kept in the cache root (each about 10 MB)
 
 
 def source_hash():
-    """A hash of the package's source: every .py file's relative path and bytes."""
+    """A hash of the package's files (sources and data: a compiled function keeps the values
+    of the globals it reads), each file's relative path and bytes; caches and bytecode left
+    out."""
     h = hashlib.sha256()
-    for path in sorted(PACKAGE.rglob("*.py")):
-        h.update(path.relative_to(PACKAGE).as_posix().encode() + b"\0" + path.read_bytes())
+    for path in sorted(PACKAGE.rglob("*")):
+        if path.is_file() and "__pycache__" not in path.parts:
+            h.update(path.relative_to(PACKAGE).as_posix().encode() + b"\0" + path.read_bytes())
     return h.hexdigest()[:20]
 
 
