@@ -16,7 +16,7 @@ from .lanes import LANES, advance_lanes, lane_state, new_batch
 from .simulation import (BELIEVED_INSIDE, C_STATUS, C_STEP, COLUMNS, CURRENT_MODES,
                          ESTIMATE_RATES, MODES, N_STATE, NOT_FINITE, RUNNING, SAMPLED, TIME_OUT,
                          LoopConfig, RunState, advance_continuous, current_at, current_pieces,
-                         LAW_FIELDS, kernel_records, new_run_state, records_of, write_row)
+                         VEHICLE_FIELDS, kernel_records, new_run_state, records_of, write_row)
 from .checks import check_start
 from .plant_full import loop_arrays
 from .scenario import POLAR_START, CurrentWarning, ScenarioError
@@ -578,7 +578,7 @@ def _run_lanes(runs, interruptible, stop):
     b = new_batch([p.state for p in runs], [p.cfg.target for p in runs],
                   [p.cfg.current_table for p in runs], [p.cfg.veh_plant.flat for p in runs],
                   [p.cfg.log_every for p in runs], caps)
-    vehs = records_of([p.cfg.veh_plant for p in runs], LAW_FIELDS)
+    vehs = records_of([p.cfg.veh_plant for p in runs], VEHICLE_FIELDS)
     rngs = List([p.rng for p in runs])
     recs = kernel_records(cfg)
     buf = np.empty((int(sum(caps)), len(COLUMNS)))

@@ -748,16 +748,17 @@ KernelRecords = namedtuple("KernelRecords", ["usbl", "usbl_true", "sensors", "ga
                                              "veh_law"])
 
 
-# The law's vehicle as a record: every VehicleArrays field but ``flat``, which
-# numpy.record.flat would hide (``homing.law_core`` does not read it).
-LAW_FIELDS = tuple(name for name in VehicleArrays._fields if name != "flat")
+# A vehicle as a record (the law's; each lane's plant vehicle, for the accelerometer): every
+# VehicleArrays field but ``flat``, which numpy.record.flat would hide (neither
+# ``homing.law_core`` nor ``vehicle.linear_acceleration`` reads it).
+VEHICLE_FIELDS = tuple(name for name in VehicleArrays._fields if name != "flat")
 
 
 def kernel_records(cfg):
     """The KernelRecords of a LoopConfig (``record_of`` each field)."""
     return KernelRecords(usbl=record_of(cfg.usbl), usbl_true=record_of(cfg.usbl_true),
                          sensors=record_of(cfg.sensors), gains=record_of(cfg.gains),
-                         veh_law=record_of(cfg.veh_law, LAW_FIELDS))
+                         veh_law=record_of(cfg.veh_law, VEHICLE_FIELDS))
 
 
 # The LoopConfig fields the continuous kernel uses (plant_params: veh_plant.flat; usbl, gains
@@ -775,7 +776,7 @@ def continuous_config(cfg):
     return ContinuousConfig(
         target=cfg.target, usbl=record_of(cfg.usbl), current_table=cfg.current_table,
         current_mode=cfg.current_mode, estimate_rate=cfg.estimate_rate, k_obs=cfg.k_obs,
-        gains=record_of(cfg.gains), veh_law=record_of(cfg.veh_law, LAW_FIELDS),
+        gains=record_of(cfg.gains), veh_law=record_of(cfg.veh_law, VEHICLE_FIELDS),
         plant_params=cfg.veh_plant.flat, act_model=cfg.act.model, dt=cfg.dt,
         log_every=cfg.log_every, n_steps=cfg.n_steps, stop_radius=cfg.stop_radius,
         stop_confirmations=cfg.stop_confirmations)
