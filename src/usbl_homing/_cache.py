@@ -43,7 +43,10 @@ def cache_root():
     """$USBL_HOMING_CACHE_DIR, else the platform's user cache directory for usbl-homing."""
     if os.environ.get("USBL_HOMING_CACHE_DIR"):
         return Path(os.environ["USBL_HOMING_CACHE_DIR"])
-    from numba.misc.appdirs import AppDirs  # what numba's own user-wide cache uses
+    try:
+        from numba.misc.appdirs import AppDirs  # what numba's own user-wide cache uses
+    except ImportError:
+        return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "usbl-homing"
     return Path(AppDirs(appname="usbl-homing", appauthor=False).user_cache_dir)
 
 
