@@ -22,7 +22,7 @@ from pathlib import Path
 from numba.core import caching, config
 
 PACKAGE = Path(__file__).resolve().parent
-KEEP = 3  # source versions kept in the cache root (each about 10 MB)
+KEEP = 3  # source versions kept in the cache root (each up to about 13 MB)
 
 
 def source_hash():
