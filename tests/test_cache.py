@@ -7,7 +7,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import usbl_homing
@@ -41,8 +40,7 @@ def test_a_reinstall_loads_what_the_first_install_compiled(tmp_path):
     hits, misses, path = run(first, env)
     assert (hits, misses) == (0, 1)
     assert Path(path).is_relative_to(tmp_path / "cache")
-    time.sleep(0.01)
-    install_copy(second)  # another path, newer files: a reinstall of the same source
+    install_copy(second)  # another path, new files: a reinstall of the same source
     assert run(second, env) == [1, 0, path]
     # a change in another file of the package (rotations.py is untouched) compiles afresh
     scenario = second / "usbl_homing" / "scenario.py"

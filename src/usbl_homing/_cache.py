@@ -11,7 +11,7 @@ caller compiled with the old callee. Old versions beyond the last ``KEEP`` are r
 ``NUMBA_CACHE_DIR`` still wins (numba's own setting, e.g. an empty one for a fresh
 environment); ``USBL_HOMING_CACHE_DIR`` moves this cache; a directory that cannot be written
 falls back to numba's default, as does a numba without ``NUMBA_CACHE_LOCATOR_CLASSES``
-(before 0.68) or a user's own list of locators there.
+(0.68 has it) or a user's own list of locators there.
 """
 
 import hashlib
@@ -79,7 +79,8 @@ if _BASE is not None:
 
 
 def _prune(root, keep):
-    """Remove all but the ``keep`` most recently used source versions under ``root``."""
+    """Keep ``keep`` source versions under ``root``, the current one and the most recently
+    used others; remove the rest."""
     try:
         versions = sorted((p for p in root.iterdir() if p.is_dir() and p.name != SOURCE_HASH),
                           key=lambda p: p.stat().st_mtime, reverse=True)
