@@ -59,3 +59,13 @@ def test_only_the_most_recent_versions_are_kept(tmp_path):
         os.utime(d, (1000.0 + i, 1000.0 + i))
     _cache._prune(tmp_path, 3)  # room for the current version and the two most recent
     assert sorted(p.name for p in tmp_path.iterdir()) == ["v4", "v5"]
+
+
+def test_a_cache_directory_that_cannot_be_made_falls_back_to_numbas(tmp_path):
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("NUMBA_CACHE_DIR", "NUMBA_CACHE_LOCATOR_CLASSES", "NUMBA_DISABLE_JIT")}
+    (tmp_path / "a-file").write_text("")
+    env["USBL_HOMING_CACHE_DIR"] = str(tmp_path / "a-file" / "cache")  # under a file
+    install_copy(tmp_path / "site")
+    hits, misses, path = run(tmp_path / "site", env)
+    assert Path(path) == tmp_path / "site" / "usbl_homing" / "__pycache__"  # numba's in-tree
