@@ -89,8 +89,9 @@ else:
     def borrowed(typingctx, x):
         """``x`` (an array, a numpy Generator, or a record of arrays such as a LoopConfig or
         RunState) with its arrays and generators as views that own no reference: numba
-        counts references of every array a function takes or passes on (an atomic add and subtract each: 58 % of a continuous
-        step before), and skips the count of an array without an owner. The caller must
+        counts references of every array a function takes or passes on (an atomic add and
+        subtract each: 58 % of a continuous step before), and skips the count of an array
+        without an owner. The caller must
         keep the owner alive while the views are used: use it only on a kernel's arguments,
         or on arrays that the kernel still uses after its last use of the views."""
         def codegen(context, builder, signature, args):

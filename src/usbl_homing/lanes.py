@@ -160,7 +160,7 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
     """Advance every running lane of batch ``b`` from the batch's step up to ``step_end``
     (or until all have ended): pings, fixes and the law at their instants, the command held
     over the plant steps between, each lane's log rows into its region of ``log``. ``vehs``:
-    each lane's plant vehicle as a record (``simulation.records_of``, the law's fields, for
+    each lane's plant vehicle as a record (``simulation.records_of`` of VEHICLE_FIELDS, for
     the accelerometer); ``rngs``: a typed list of each lane's numpy Generator; ``recs``:
     ``simulation.kernel_records(cfg)``, the LoopConfig fields that calls pass on, as records.
     A lane has ended when its ``counters[C_STATUS] != RUNNING``."""

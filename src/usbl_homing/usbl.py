@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import vec3 as V
 from ._jit import njit, njit_inline, quotient
 from .rotations import norm3
 from .vehicle import ParameterError
@@ -236,11 +237,7 @@ def fix_from_geometry(e_body, usbl, t):
     rho_a = np.sqrt(e_a[0] * e_a[0] + e_a[1] * e_a[1] + e_a[2] * e_a[2])
     if usbl.model == PLANE_WAVE:
         d = (quotient(e_a[0], rho_a), quotient(e_a[1], rho_a), quotient(e_a[2], rho_a))
-        A = usbl.plane_wave_map
-        d_a = (A[0, 0] * d[0] + A[0, 1] * d[1] + A[0, 2] * d[2],
-               A[1, 0] * d[0] + A[1, 1] * d[1] + A[1, 2] * d[2],
-               A[2, 0] * d[0] + A[2, 1] * d[1] + A[2, 2] * d[2])
-        return position_from_direction_t(d_a, rho_a, m)
+        return position_from_direction_t(V.mv(usbl.plane_wave_map, d), rho_a, m)
     times_into(e_a, usbl, t)
     return position_from_direction_t(times_product(usbl.GB, t), rho_a, m)
 
