@@ -36,10 +36,12 @@ def figure(bag):
               for t in m["/tf_static"][0][1].transforms}
     r = static[("map", "map_ned")]
     ned_to_enu = Rotation.from_quat([r.x, r.y, r.z, r.w])
+    r = static[("map", "odom")]
+    map_from_odom = Rotation.from_quat([r.x, r.y, r.z, r.w])  # the identity, for a simulator
     p = np.array([[o.pose.pose.position.x, o.pose.pose.position.y, o.pose.pose.position.z]
-                  for _, o in m["/odom"]])
+                  for _, o in m["/odom"]])  # REP-105: ENU, in odom
     t = np.array([s for s, _ in m["/odom"]])
-    p_enu = ned_to_enu.apply(p)
+    p_enu = map_from_odom.apply(p)
     tp = m["/transponder"][0][1].point
     tp_enu = ned_to_enu.apply([tp.x, tp.y, tp.z])
     wrench = np.array([[w.wrench.force.x, w.wrench.torque.x, w.wrench.torque.y,

@@ -111,35 +111,62 @@ def test_round_trip_with_fixes_at_1hz_predicts_between_them(tmp_path):
 def test_bag_read_by_an_independent_reader_has_the_documented_topics_and_frames(paper1_bag):
     sc, traj, bag = paper1_bag
     run = read_csv(bag.parent / "run" / "run.csv")
-    seen, odom, static = {}, [], None
+    seen, msgs, static = {}, {"/odom": [], "/ned/odom": [], "/imu": [], "/tf": []}, None
     for m in read_ros2_messages(next(bag.glob("*.mcap"))):
         seen.setdefault(m.channel.topic, m.schema.name)
-        if m.channel.topic == "/odom":
-            odom.append(m.ros_msg)
+        if m.channel.topic in msgs:
+            msgs[m.channel.topic].append(m.ros_msg)
         elif m.channel.topic == "/tf_static":
             static = m.ros_msg
             assert "durability: 1" in m.channel.metadata["offered_qos_profiles"]  # latched
     assert seen == {t: kind for t, kind, _, _ in TOPICS}
-    o = odom[100]
-    assert (o.header.frame_id, o.child_frame_id) == ("map_ned", "base_link_frd")
-    assert o.header.stamp.sec * 10**9 + o.header.stamp.nanosec == round(run["t"][100] * 1e9)
+    k = 100
+    stamp = round(run["t"][k] * 1e9)
+    # The paper's frames on /ned/odom: NED position, FRD twist, body-to-NED attitude.
+    o = msgs["/ned/odom"][k]
+    assert (o.header.frame_id, o.child_frame_id) == ("odom_ned", "base_link_frd")
+    assert o.header.stamp.sec * 10**9 + o.header.stamp.nanosec == stamp
     assert [o.pose.pose.position.x, o.pose.pose.position.y, o.pose.pose.position.z] == [
-        run["x"][100], run["y"][100], run["z"][100]]
-    assert o.twist.twist.linear.x == run["u"][100] and o.twist.twist.angular.z == run["r"][100]
+        run["x"][k], run["y"][k], run["z"][k]]
+    assert o.twist.twist.linear.x == run["u"][k] and o.twist.twist.angular.z == run["r"][k]
     q = o.pose.pose.orientation
     np.testing.assert_allclose(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_euler("ZYX")[::-1],
-                               [run["roll"][100], run["pitch"][100], run["yaw"][100]],
-                               atol=1e-12)
-    # The fixed transforms: NED seen from ENU (north -> y, down -> -z) and FRD from FLU.
+                               [run["roll"][k], run["pitch"][k], run["yaw"][k]], atol=1e-12)
+    # REP-105 / REP-145 on /odom, /imu and /tf: ENU world, FLU body. The expected attitude
+    # from the log's Euler angles and the two axis permutations written out.
+    R_ned_frd = Rotation.from_euler("ZYX", [run["yaw"][k], run["pitch"][k],
+                                            run["roll"][k]]).as_matrix()
+    P_enu_ned = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1.0]])
+    P_frd_flu = np.diag([1.0, -1.0, -1.0])
+    R_enu_flu = P_enu_ned @ R_ned_frd @ P_frd_flu
+    o, imu, tf = msgs["/odom"][k], msgs["/imu"][k], msgs["/tf"][k].transforms[0]
+    assert (o.header.frame_id, o.child_frame_id) == ("odom", "base_link")
+    assert (tf.header.frame_id, tf.child_frame_id) == ("odom", "base_link")
+    assert imu.header.frame_id == "base_link"
+    for q in (o.pose.pose.orientation, imu.orientation, tf.transform.rotation):
+        np.testing.assert_allclose(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix(),
+                                   R_enu_flu, atol=1e-12)
+    p = o.pose.pose.position
+    assert [p.x, p.y, p.z] == [run["y"][k], run["x"][k], -run["z"][k]]  # east, north, up
+    assert (o.twist.twist.linear.x, o.twist.twist.linear.y, o.twist.twist.linear.z) == (
+        run["u"][k], -run["v"][k], -run["w"][k])
+    w = imu.angular_velocity
+    assert (w.x, w.y, w.z) == (run["p"][k], -run["q"][k], -run["r"][k])
+    # The fixed transforms: a tree map -> odom -> base_link with the NED / FRD frames under
+    # it; NED seen from ENU (north -> y, down -> -z) and FRD from FLU.
     frames = {(t.header.frame_id, t.child_frame_id): t.transform.rotation
               for t in static.transforms}
-    r = frames[("map", "map_ned")]
-    enu = Rotation.from_quat([r.x, r.y, r.z, r.w])
-    np.testing.assert_allclose(enu.apply([[1, 0, 0], [0, 1, 0], [0, 0, 1]]),
-                               [[0, 1, 0], [1, 0, 0], [0, 0, -1]], atol=1e-15)
-    r = frames[("base_link_frd", "base_link")]
-    np.testing.assert_allclose(Rotation.from_quat([r.x, r.y, r.z, r.w]).apply([0, 1, 1]),
-                               [0, -1, -1], atol=1e-15)
+    parents = [child for _, child in frames] + ["base_link"]  # /tf gives odom -> base_link
+    assert len(parents) == len(set(parents))  # one parent per frame: a tree
+    r = frames[("map", "odom")]
+    assert (r.x, r.y, r.z, r.w) == (0.0, 0.0, 0.0, 1.0)  # a simulator has no drift
+    for parent, child in (("map", "map_ned"), ("odom", "odom_ned")):
+        r = frames[(parent, child)]
+        enu = Rotation.from_quat([r.x, r.y, r.z, r.w])
+        np.testing.assert_allclose(enu.as_matrix(), P_enu_ned, atol=1e-15)
+    r = frames[("base_link", "base_link_frd")]
+    np.testing.assert_allclose(Rotation.from_quat([r.x, r.y, r.z, r.w]).as_matrix(),
+                               P_frd_flu, atol=1e-15)
 
 
 def _filtered_bag(src, dst, keep):
@@ -258,8 +285,10 @@ def test_campaign_logged_runs_export_one_namespace_each(tmp_path):
         log = read_csv(tmp_path / "camp" / "runs" / f"run-{k}.csv")
         odom = msgs[f"/run_{k:04d}/odom"]
         assert len(odom) == len(log["t"]) == 11
-        assert odom[-1].pose.pose.position.x == log["x"][-1]
-        assert odom[0].child_frame_id == f"run_{k:04d}/base_link_frd"
+        assert odom[-1].pose.pose.position.y == log["x"][-1]  # ENU: north is y
+        assert (odom[0].header.frame_id, odom[0].child_frame_id) == (
+            f"run_{k:04d}/odom", f"run_{k:04d}/base_link")
+        assert msgs[f"/run_{k:04d}/ned/odom"][-1].pose.pose.position.x == log["x"][-1]
         drawn = [res.rows[k][f"target_position_ned_m_{i}"] for i in range(3)]
         p = msgs[f"/run_{k:04d}/transponder"][0].point
         assert [p.x, p.y, p.z] == drawn

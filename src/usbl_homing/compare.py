@@ -199,14 +199,16 @@ def write_compare_report(out, result, summary, figures):
     from .report import write_report
 
     per_law = []
+    statuses = list(dict.fromkeys(s for agg in summary["per_law"].values()
+                                  for s, v in agg["status_counts"].items() if v))
     for law, agg in summary["per_law"].items():
         lo, hi = agg["success_rate_ci95"]
         med = {k: (agg[k] or {}).get("p50") for k in ("time_to_reach_s", "miss_m",
                                                       "path_length_m", "saturation_time_s")}
         per_law.append({"law": law, "runs": agg["runs_done"], "arrived": agg["arrived"],
                         "arrival rate": agg["success_rate"], "95 % CI low": lo,
-                        "95 % CI high": hi, **{f"{k} (count)": v for k, v in
-                                                agg["status_counts"].items() if v},
+                        "95 % CI high": hi,  # every law a cell per status seen, 0 too
+                        **{f"{k} (count)": agg["status_counts"].get(k, 0) for k in statuses},
                         **{f"median {k}": v for k, v in med.items()}})
     paired = [{"law": law, **{f"{k}.{sub}" if isinstance(v, dict) else k: x
                               for k, v in stats.items()

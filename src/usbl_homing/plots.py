@@ -70,16 +70,34 @@ def robust_limits(values, percentiles=ROBUST_PERCENTILES, pad=0.1):
     return float(low), float(high), bool(vmin < low or vmax > high)
 
 
-def _limited_axis(ax, t, y, limit=None, label=None, color=None):
+def _limited_axis(ax, t, y, limit=None, label=None, color=None, at_limit_s=None):
     """Plot y(t) with robust y-limits; draw ±limit (gid "limit") and keep it in view when it
     is within two robust spans of the data; mark samples beyond the view (gid "clipped").
-    A noisy signal also gets its 10 s running mean."""
-    ax.plot(t, y, lw=1.0, color=color, label=label)
+    A noisy signal also gets its 10 s running mean; a dense one (a chattering or saturated
+    input, whose raw trace would be a solid band) is drawn faintly under its 10 s mean and
+    the 5-95 % band of each 10 s window (gid "band"). With a limit, the panel's title gives
+    the share of the run spent at it (``at_limit_s``, the run's own metric, or else from the
+    log with each sample held until the next)."""
+    line, = ax.plot(t, y, lw=1.0, color=color, label=label)
     low, high, _ = robust_limits(y)
     mean = running_mean(t, y, TREND_S)
     if mean is not None and np.std(y - mean) > 0.1 * (high - low):
+        outer = window_band(t, y, TREND_S)
+        if np.std(y - mean) > 0.25 * (high - low) and outer is not None:
+            line.set(alpha=0.2, lw=0.5, rasterized=True)
+            inner = window_band(t, y, TREND_S, (25.0, 75.0))
+            for (centres, lo, hi), alpha in ((outer, 0.35), (inner, 0.6)):
+                ax.fill_between(centres, lo, hi, step="mid", color=color or "tab:blue",
+                                alpha=alpha, lw=0, gid="band")
+        # no legend over the data: the figure's title says what the black line is
         ax.plot(t, mean, lw=1.0, color="black", alpha=0.8, label=f"{TREND_S:.0f} s mean")
-        ax.legend(fontsize=7, loc="upper right")
+    if limit is not None and np.isfinite(limit) and len(t) > 1:
+        if at_limit_s is None:
+            held = np.diff(t)
+            at_limit_s = float(held[np.abs(y[:-1]) >= limit * (1 - 1e-9)].sum())
+        share = at_limit_s / max(float(t[-1] - t[0]), 1e-300)
+        ax.set_title(f"at its limit {100 * share:.3g} % of the time ({at_limit_s:.4g} s)",
+                     fontsize=8)
     note = []
     if limit is not None and np.isfinite(limit):
         span = high - low
@@ -139,6 +157,22 @@ def running_mean(t, y, window_s):
     return (c[hi] - c[lo]) / (hi - lo)
 
 
+def window_band(t, y, window_s, percentiles=(5.0, 95.0)):
+    """The given percentiles of y in consecutive windows of ``window_s`` seconds: (window
+    centres, low, high), or None when there are fewer than two windows."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    edges = np.arange(t[0], t[-1] + window_s, window_s)
+    if edges.size < 3:
+        return None
+    k = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, edges.size - 2)
+    bounds = np.searchsorted(k, np.arange(edges.size))  # k is sorted: windows are slices
+    keep = [j for j in range(edges.size - 1) if bounds[j + 1] > bounds[j]]
+    lo = np.array([np.percentile(y[bounds[j]:bounds[j + 1]], percentiles[0]) for j in keep])
+    hi = np.array([np.percentile(y[bounds[j]:bounds[j + 1]], percentiles[1]) for j in keep])
+    centres = np.array([0.5 * (edges[j] + edges[j + 1]) for j in keep])
+    return centres, lo, hi
+
+
 def _positive(v, floor=1e-300):
     """Values for a log axis: zeros and negatives become NaN (gaps), not -inf."""
     v = np.asarray(v, dtype=float).copy()
@@ -169,7 +203,7 @@ def _horizontal_distance(p, target):
 
 
 def position_views(paths, targets, stop_radius, title, colors=None, labels=None,
-                   current_ned=None, believed_target=None):
+                   current_ned=None, believed_target=None, legend_title="status"):
     """The 3-D path with a top (north-east) view, a side view (horizontal distance to the
     target against depth) and the final approach around the target, all with equal axes.
 
@@ -254,7 +288,7 @@ def position_views(paths, targets, stop_radius, title, colors=None, labels=None,
     if labels[0] is not None:
         handles = [plt.Line2D([], [], color=c, label=f"{s} ({labels.count(s)})")
                    for s, c in dict(zip(labels, colors)).items()]
-        top.legend(handles=handles, fontsize=8, loc="lower right", title="status",
+        top.legend(handles=handles, fontsize=8, loc="lower right", title=legend_title,
                    title_fontsize=8)
     if current_ned is not None and np.hypot(current_ned[0], current_ned[1]) > 0:
         speed = np.hypot(current_ned[0], current_ned[1])
@@ -293,6 +327,15 @@ def trajectory_figure(traj, target=None, stop_radius=None):
                           believed_target=believed)
 
 
+def _saturation_times(traj):
+    """Each channel's time at its limit as the run measured it (summary.json's
+    ``saturation_time_s``), or {} for a log without the run's metrics."""
+    try:
+        return dict(traj.summary()["saturation_time_s"])
+    except (AttributeError, KeyError, TypeError, IndexError):
+        return {}
+
+
 def states_figure(traj, input_limits=None):
     """Velocities, attitude, range, one input per panel (Figs. 5, 7, 10) and the error
     variables z1..z4 and V2 of Section IV. ``input_limits``: [max_force_N, max_torque_Nm x3]
@@ -328,9 +371,11 @@ def states_figure(traj, input_limits=None):
         _limited_axis(a, t, np.rad2deg(traj[name]))
         a.set_ylabel(f"{name} (deg/s)")
     # row 2: one input per panel, with its saturation limit
+    at_limit = _saturation_times(traj)
     for k, (a, (name, label, unit)) in enumerate(zip(axes[2], INPUTS)):
         limit = None if input_limits is None else float(np.asarray(input_limits)[k])
-        _limited_axis(a, t, traj[name], limit=limit, color="tab:green")
+        _limited_axis(a, t, traj[name], limit=limit, color="tab:green",
+                      at_limit_s=at_limit.get(name))
         a.set_ylabel(f"{label} ({unit})")
     # row 3: the error variables of eqs. (8), (9), (12) and V2
     _limited_axis(axes[3, 0], t, traj["z1"])
@@ -338,10 +383,12 @@ def states_figure(traj, input_limits=None):
     _robust_multi(axes[3, 1], t, [(traj["z2"], "$z_2$"), (traj["z3_x"], "$z_{3x}$"),
                                   (traj["z3_y"], "$z_{3y}$"), (traj["z3_z"], "$z_{3z}$")])
     axes[3, 1].set_ylabel("$z_2$, $z_3$ (quaternion error)")
-    axes[3, 1].legend(fontsize=7, ncol=2)
+    above = dict(fontsize=7, loc="lower left", bbox_to_anchor=(0.0, 1.0), frameon=False,
+                 borderaxespad=0.1)  # over the panel, not over its data
+    axes[3, 1].legend(ncol=4, **above)
     _robust_multi(axes[3, 2], t, [(traj[f"z4_{c}"], f"$z_{{4{c}}}$") for c in "xyz"])
     axes[3, 2].set_ylabel(r"$z_4 = \omega - \omega_d$ (rad/s)")
-    axes[3, 2].legend(fontsize=7)
+    axes[3, 2].legend(ncol=3, **above)
     axes[3, 3].plot(t, _positive(traj["V2"]), lw=1.0)
     axes[3, 3].set_yscale("log")
     axes[3, 3].set_ylabel("$V_2$ (log)")
@@ -351,7 +398,9 @@ def states_figure(traj, input_limits=None):
         a.grid(alpha=0.3)
     sat = "saturation limits dashed red" if input_limits is not None else "no saturation"
     fig.suptitle(f"{traj.scenario}: velocities, attitude, range, inputs ({sat}) and errors; "
-                 "grey triangles: samples beyond the axis")
+                 "grey triangles: samples beyond the axis\nblack: "
+                 f"{TREND_S:.0f} s running mean of a noisy signal; shaded (dense inputs): the "
+                 f"5-95 % (light) and 25-75 % (dark) range of each {TREND_S:.0f} s window")
     fig.tight_layout()
     return fig
 
@@ -423,6 +472,33 @@ def _hist(ax, values, color="tab:blue", log=None):
     return v
 
 
+def _run_time(row):
+    """When a run reached the stop radius (arrived), or else when it ended."""
+    t = row.get("time_to_reach_s") if run_status(row) == "arrived" else None
+    return t if t is not None else row.get("t_final")
+
+
+def _status_hist(ax, rows):
+    """One stacked histogram of the runs' times, a colour per status, every status counted in
+    the legend (a status no run ended in is left out)."""
+    statuses = [run_status(r) for r in rows]
+    names = [s for s in STATUS_STYLE if s in statuses] + sorted(set(statuses) - set(STATUS_STYLE))
+    data = [np.asarray([t for r, st in zip(rows, statuses) if st == s
+                        for t in [_run_time(r)] if t is not None and np.isfinite(t)], float)
+            for s in names]
+    if not any(d.size for d in data):
+        ax.text(0.5, 0.5, "no runs", transform=ax.transAxes, ha="center")
+        return
+    allv = np.concatenate(data)
+    bins = np.linspace(allv.min(), allv.max() + 1e-9 * max(1.0, abs(allv.max())),
+                       min(40, max(5, allv.size // 5)) + 1)
+    ax.hist(data, bins=bins, stacked=True, alpha=0.85, gid="status-hist",
+            color=[STATUS_STYLE.get(s, ("black",))[0] for s in names],
+            label=[f"{s} ({statuses.count(s)})" for s in names])
+    ax.legend(fontsize=7, loc="lower left", bbox_to_anchor=(0.0, 1.0), frameon=False,
+              ncol=2, borderaxespad=0.1)
+
+
 def campaign_trajectories_figure(result, scenario=None):
     """The sampled runs' paths overlaid (3-D, top, side, final approach), coloured by status."""
     scenario = scenario if scenario is not None else getattr(result, "scenario", None)
@@ -445,9 +521,11 @@ def campaign_trajectories_figure(result, scenario=None):
     radius = float(radii[0] if radii else scenario.stop_radius if scenario is not None
                    else 0.0)
     name = (result.aggregates or {}).get("scenario", "")
-    return position_views(paths, targets, radius, f"{name}: {len(paths)} sampled runs "
-                          f"(colour: status), stop radius {radius:.3g} m", colors=colors,
-                          labels=labels)
+    total = (result.aggregates or {}).get("runs_done", len(result.rows))
+    return position_views(paths, targets, radius, f"{name}: {len(paths)} of {total} runs "
+                          f"shown (colour: status; the legend counts the runs shown), stop "
+                          f"radius {radius:.3g} m", colors=colors, labels=labels,
+                          legend_title=f"status ({len(paths)} of {total} runs shown)")
 
 
 def campaign_metrics_figure(result):
@@ -455,8 +533,8 @@ def campaign_metrics_figure(result):
     status counts, and the control effort of each channel in its own unit."""
     rows = result.rows
     fig, axes = plt.subplots(2, 4, figsize=(17, 8))
-    _hist(axes[0, 0], [r.get("time_to_reach_s") for r in rows if run_status(r) == "arrived"])
-    axes[0, 0].set_xlabel("time to reach (s), arrived runs")
+    _status_hist(axes[0, 0], rows)
+    axes[0, 0].set_xlabel("time (s): to reach when arrived, else when the run ended")
     _hist(axes[0, 1], [r.get("final_true_range_m") for r in rows], color="tab:orange")
     for radius in sorted({r["stop_radius_m"] for r in rows if r.get("stop_radius_m")}):
         axes[0, 1].axvline(radius, color="tab:red", ls="--", lw=1.2, gid="stop-radius",

@@ -24,7 +24,8 @@ max-width:1400px;padding:0 1em;color:#1b1f24;background:#fff}
 h1{font-size:1.5em;margin-bottom:.2em}h2{font-size:1.2em;margin-top:1.6em;
 border-bottom:1px solid #d0d7de;padding-bottom:.2em}
 table{border-collapse:collapse;font-size:.85em;margin:.5em 0}
-th,td{border:1px solid #d0d7de;padding:.2em .5em;text-align:right}
+th,td{border:1px solid #d0d7de;padding:.2em .5em;text-align:right;white-space:nowrap}
+td.text{max-width:28em;overflow:hidden;text-overflow:ellipsis}
 th{background:#f3f5f7;position:sticky;top:0}td.text,th.text{text-align:left}
 table.sortable th{cursor:pointer;user-select:none}
 table.sortable th[aria-sort=ascending]::after{content:" \\25B2"}
@@ -95,7 +96,7 @@ def _fmt(value):
             return "nan", ""
         if math.isinf(v):
             return ("inf" if v > 0 else "-inf"), ("1e999" if v > 0 else "-1e999")
-        return f"{v:.6g}", repr(v)
+        return f"{v:.4g}", repr(v)  # shown to 4 digits, sorted on the full value
     return str(value), None
 
 
@@ -113,8 +114,9 @@ def _table(rows, columns=None, sortable=False, cls=""):
         out.append("<tr>")
         for c in columns:
             shown, sort_value = _fmt(r.get(c))
-            if sort_value is None:
-                out.append(f'<td class="text">{html.escape(shown)}</td>')
+            if sort_value is None:  # a long text is cut on the page, whole on hover
+                out.append(f'<td class="text" title="{html.escape(shown)}">'
+                           f'{html.escape(shown)}</td>')
             else:
                 out.append(f'<td data-v="{html.escape(sort_value)}">{html.escape(shown)}</td>')
         out.append("</tr>")

@@ -17,8 +17,8 @@ import numpy as np
 from ..controller import HomingController, Measurement
 from ..rotations import quat_to_rotmat
 from ..scenario import ScenarioError
-from .rosbag import (BODY_FRD, ERROR_LABELS, WORLD_NED, _Messages, read_messages, stamp_ns,
-                     typestore)
+from .rosbag import (BODY_FRD, ERROR_LABELS, WORLD_NED, _Messages, flu_from_frd,
+                     ned_frd_from_enu_flu, read_messages, stamp_ns, typestore)
 
 # input -> {type: extractor}; every extractor returns a float vector.
 POINT = "geometry_msgs/msg/PointStamped"
@@ -46,6 +46,9 @@ REQUIRED = ("fix", "dvl", "imu")
 DEFAULT_MAX_AGE_S = {"fix": 10.0, "dvl": 1.0, "imu": 1.0, "current": 60.0,
                      "recorded_command": 1.0}
 KEYS = ("topic", "type", "max_age_s", "frame")
+# the inputs with a frame choice, the default first: a fix about the body origin or the
+# array's centre; an IMU in the paper's frames (FRD body in NED) or REP-145's (FLU in ENU)
+FRAMES = {"fix": ("body", "array"), "imu": ("ned", "enu")}
 
 
 def read_topics(path):
@@ -67,7 +70,7 @@ def read_topics(path):
         if not isinstance(table, dict):
             raise ScenarioError(f"{name}: must be a table with topic and type")
         for key in table:
-            if key not in KEYS or (key == "frame" and name != "fix"):
+            if key not in KEYS or (key == "frame" and name not in FRAMES):
                 raise ScenarioError(f"{name}.{key}: unknown key")
         if not isinstance(table.get("topic"), str) or not table["topic"].startswith("/"):
             raise ScenarioError(f"{name}.topic: must be a topic name starting with '/'")
@@ -79,9 +82,11 @@ def read_topics(path):
         if isinstance(age, bool) or not isinstance(age, (int, float)) or not (
                 np.isfinite(age) and age > 0):
             raise ScenarioError(f"{name}.max_age_s: must be a number > 0 (s), got {age!r}")
-        frame = table.get("frame", "body")
-        if frame not in ("body", "array"):
-            raise ScenarioError(f"fix.frame: must be 'body' or 'array', got {frame!r}")
+        allowed = FRAMES.get(name, (None,))
+        frame = table.get("frame", allowed[0])
+        if frame not in allowed:
+            raise ScenarioError(f"{name}.frame: must be "
+                                f"{' or '.join(repr(f) for f in allowed)}, got {frame!r}")
         out[name] = {"topic": table["topic"], "type": kind, "max_age_s": float(age),
                      "frame": frame}
     for name in REQUIRED:
@@ -105,6 +110,10 @@ class _Stream:
         self.name = name
         self.stamps = np.array([r[0] for r in rows], dtype=np.int64)
         self.values = np.array([r[1] for r in rows], dtype=float).reshape(len(rows), -1)
+        if name == "imu" and spec.get("frame") == "enu":  # REP-145 -> the law's NED / FRD
+            for v in self.values:
+                v[0:4] = ned_frd_from_enu_flu(v[0:4])
+                v[4:7] = flu_from_frd(v[4:7])
         self.max_age_ns = int(round(spec["max_age_s"] * 1e9))
 
     def latest(self, ns):

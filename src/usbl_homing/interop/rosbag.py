@@ -1,9 +1,12 @@
 """Runs as ROS 2 bags (rosbag2, MCAP storage), written and read with the ``rosbags`` library.
 
-Frames follow REP-105 and REP-145 in their marine form: the world frame is NED
-(``map_ned``), the body frame FRD (``base_link_frd``); ``/tf_static`` also carries the fixed
-rotations to ROS's ENU ``map`` and FLU ``base_link``, so tools that assume ENU/FLU show the
-run the right way up. Time stamps are the run's clock (t = 0 s is the bag's epoch 0).
+Frames follow REP-105 (``map -> odom -> base_link``; ``map -> odom`` is the identity, as a
+simulator has no drift) and REP-145 (``/imu``: the orientation of the FLU body in ENU, FLU
+rates), so robot_localization, RViz and Foxglove read ``/odom``, ``/imu`` and ``/tf`` as they
+expect. The paper's own frames, NED (``map_ned``, ``odom_ned``) and FRD (``base_link_frd``),
+hang under them on ``/tf_static``; the log's NED/FRD odometry and IMU are on ``/ned/odom`` and
+``/ned/imu``, and the USBL fix, DVL, commands and currents stay in FRD / NED. Time stamps
+are the run's clock (t = 0 s is the bag's epoch 0).
 """
 
 import json
@@ -14,17 +17,46 @@ from pathlib import Path
 import numpy as np
 
 from ..output import read_csv
+from ..rotations import quat_multiply, quat_to_rotmat
 from ..scenario import ScenarioError, load_scenario
 
 WORLD_NED = "map_ned"
 WORLD_ENU = "map"
+ODOM_ENU = "odom"
+ODOM_NED = "odom_ned"
 BODY_FRD = "base_link_frd"
 BODY_FLU = "base_link"
 
 # q (x, y, z, w) of the fixed rotations: NED in ENU (x_E = y_N, y_E = x_N, z_E = -z_N) and
-# FRD in FLU (π about x).
+# FRD in FLU (π about x). Each is a rotation by π, so it is its own inverse.
 Q_ENU_NED = (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)
 Q_FLU_FRD = (1.0, 0.0, 0.0, 0.0)
+_Q_ENU_NED_WXYZ = np.array((Q_ENU_NED[3],) + Q_ENU_NED[:3])
+_Q_FLU_FRD_WXYZ = np.array((Q_FLU_FRD[3],) + Q_FLU_FRD[:3])
+_IDENTITY_WXYZ = (1.0, 0.0, 0.0, 0.0)
+
+
+def enu_flu_from_ned_frd(q_wxyz):
+    """The attitude of the FLU body in ENU (REP-103/145) from that of the FRD body in NED:
+    q_ENU_FLU = q_ENU_NED ⊗ q_NED_FRD ⊗ q_FRD_FLU (both fixed rotations are π turns)."""
+    q = quat_multiply(_Q_ENU_NED_WXYZ, np.asarray(q_wxyz, dtype=float))
+    return quat_multiply(q, _Q_FLU_FRD_WXYZ)
+
+
+def ned_frd_from_enu_flu(q_wxyz):
+    """The inverse map of ``enu_flu_from_ned_frd`` (the same products: π turns)."""
+    return enu_flu_from_ned_frd(q_wxyz)
+
+
+def flu_from_frd(v):
+    """A body vector in FLU from FRD (and back): [x, y, z] -> [x, -y, -z]."""
+    return (float(v[0]), -float(v[1]), -float(v[2]))
+
+
+def enu_from_ned(v):
+    """A world vector in ENU from NED: [n, e, d] -> [e, n, -d]."""
+    return (float(v[1]), float(v[0]), -float(v[2]))
+
 
 REQUIRED_COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "u", "v", "w", "ur", "vr", "wr",
                     "p", "q", "r", "tau_u", "tau_p", "tau_q", "tau_r", "vc_n", "vc_e", "vc_d",
@@ -35,14 +67,21 @@ ERROR_LABELS = ("z1", "z2", "z3_x", "z3_y", "z3_z", "z4_x", "z4_y", "z4_z", "V2"
 # (topic, type, frame, what): one row per topic of an exported run (docs/interop.md).
 TOPICS = (
     ("/tf_static", "tf2_msgs/msg/TFMessage", "-",
-     f"{WORLD_ENU} -> {WORLD_NED} and {BODY_FRD} -> {BODY_FLU} (fixed)"),
-    ("/tf", "tf2_msgs/msg/TFMessage", "-", f"{WORLD_NED} -> {BODY_FRD}: the vehicle's pose"),
-    ("/odom", "nav_msgs/msg/Odometry", f"{WORLD_NED} / child {BODY_FRD}",
-     "pose (NED position, body-to-NED attitude); twist in the body frame: velocity over "
-     "ground [u, v, w] and angular velocity [p, q, r]"),
-    ("/imu", "sensor_msgs/msg/Imu", BODY_FRD,
-     "attitude (body to NED) and angular velocity ω (the log's true values); no "
-     "acceleration (covariance[0] = -1)"),
+     f"{WORLD_ENU} -> {ODOM_ENU} (identity), {WORLD_ENU} -> {WORLD_NED}, {ODOM_ENU} -> "
+     f"{ODOM_NED}, {BODY_FLU} -> {BODY_FRD} (fixed)"),
+    ("/tf", "tf2_msgs/msg/TFMessage", "-",
+     f"{ODOM_ENU} -> {BODY_FLU}: the vehicle's pose (REP-105)"),
+    ("/odom", "nav_msgs/msg/Odometry", f"{ODOM_ENU} / child {BODY_FLU}",
+     "REP-105: ENU position, FLU-body-to-ENU attitude; twist in the child frame (FLU): "
+     "velocity over ground and angular velocity"),
+    ("/imu", "sensor_msgs/msg/Imu", BODY_FLU,
+     "REP-145: the FLU body's attitude in ENU and its angular velocity (FLU), the log's true "
+     "values; no acceleration (covariance[0] = -1)"),
+    ("/ned/odom", "nav_msgs/msg/Odometry", f"{ODOM_NED} / child {BODY_FRD}",
+     "the same in the paper's frames: NED position, body-to-NED attitude; twist in FRD "
+     "[u, v, w], [p, q, r]"),
+    ("/ned/imu", "sensor_msgs/msg/Imu", BODY_FRD,
+     "attitude (FRD body to NED) and angular velocity ω (FRD)"),
     ("/dvl/velocity_water", "geometry_msgs/msg/TwistStamped", BODY_FRD,
      "water-relative velocity v_r, as a DVL's water track (true; linear, angular 0)"),
     ("/usbl/fix", "geometry_msgs/msg/PointStamped", BODY_FRD,
@@ -309,21 +348,28 @@ def _write_run(put, mk, prefix, c, target):
     if has_e:
         E = np.column_stack([c["e_x"], c["e_y"], c["e_z"]])
     else:  # older logs: the true body-frame position of the transponder
-        from ..rotations import quat_to_rotmat
         E = np.array([quat_to_rotmat(Q[k]).T @ (target - P[k]) for k in range(n)])
     fresh = c["fix_fresh"] > 0.5 if "fix_fresh" in c else np.ones(n, bool)
     ns0 = _stamp_ns(t[0])
+    odom = f"{ns_run}/{ODOM_ENU}" if ns_run else ODOM_ENU
+    odom_ned = f"{ns_run}/{ODOM_NED}" if ns_run else ODOM_NED
     put("/tf_static", mk.tf([
-        mk.transform(ns0, WORLD_ENU, WORLD_NED, (0, 0, 0), (Q_ENU_NED[3],) + Q_ENU_NED[:3]),
-        mk.transform(ns0, body, body_flu, (0, 0, 0), (Q_FLU_FRD[3],) + Q_FLU_FRD[:3])]), ns0)
+        mk.transform(ns0, WORLD_ENU, odom, (0, 0, 0), _IDENTITY_WXYZ),
+        mk.transform(ns0, WORLD_ENU, WORLD_NED, (0, 0, 0), _Q_ENU_NED_WXYZ),
+        mk.transform(ns0, odom, odom_ned, (0, 0, 0), _Q_ENU_NED_WXYZ),
+        mk.transform(ns0, body_flu, body, (0, 0, 0), _Q_FLU_FRD_WXYZ)]), ns0)
     for k in range(n):
         ns = _stamp_ns(t[k])
         q = Q[k]
-        put(prefix + "/tf", mk.tf([mk.transform(ns, WORLD_NED, body, P[k], q)]), ns)
-        put(prefix + "/odom", mk.odometry(ns, WORLD_NED, body, P[k], q,
-                                          (c["u"][k], c["v"][k], c["w"][k]),
-                                          (c["p"][k], c["q"][k], c["r"][k])), ns)
-        put(prefix + "/imu", mk.imu(ns, body, q, (c["p"][k], c["q"][k], c["r"][k])), ns)
+        q_enu = enu_flu_from_ned_frd(q)
+        p_enu = enu_from_ned(P[k])
+        v_frd, w_frd = (c["u"][k], c["v"][k], c["w"][k]), (c["p"][k], c["q"][k], c["r"][k])
+        put(prefix + "/tf", mk.tf([mk.transform(ns, odom, body_flu, p_enu, q_enu)]), ns)
+        put(prefix + "/odom", mk.odometry(ns, odom, body_flu, p_enu, q_enu, flu_from_frd(v_frd),
+                                          flu_from_frd(w_frd)), ns)
+        put(prefix + "/imu", mk.imu(ns, body_flu, q_enu, flu_from_frd(w_frd)), ns)
+        put(prefix + "/ned/odom", mk.odometry(ns, odom_ned, body, P[k], q, v_frd, w_frd), ns)
+        put(prefix + "/ned/imu", mk.imu(ns, body, q, w_frd), ns)
         put(prefix + "/dvl/velocity_water",
             mk.twist_stamped(ns, body, (c["ur"][k], c["vr"][k], c["wr"][k])), ns)
         if fresh[k]:
