@@ -330,47 +330,56 @@ def compare_figure(result, summary):
     ax.set_yscale("log")
     ax.axhline(1.0, color="k", lw=0.6)
     ax.set_title(f"median control effort / {ref}'s")
-    ax.legend(fontsize=8)
     top, side = axes[1, 2], axes[1, 3]
     sc = result.campaigns[laws[0]].scenario
     target = None
     if sc is not None and not any(k.startswith("target") for k in sc.random):
         target = np.asarray(sc.target_ned, float)
-    near = []  # the points within 1.5 initial ranges of the transponder set the view
+    # The view: the box around the starts and the transponder, padded by a quarter of its
+    # size; a path that leaves it (an overshoot, a run that drifts off) is cut and counted.
+    paths = []
     for law in laws:
         res = result.campaigns[law]
-        for j, (k, pos) in enumerate(sorted(res.positions.items())):
-            kw = {"color": colors[law], "lw": 0.8, "alpha": 0.7}
-            if j == 0:
-                kw["label"] = law
+        for k, pos in sorted(res.positions.items()):
             horiz = np.hypot(pos[:, 1] - pos[0, 1], pos[:, 2] - pos[0, 2])
+            kw = {"color": colors[law], "lw": 0.8, "alpha": 0.7}
             top.plot(pos[:, 2], pos[:, 1], **kw)
             side.plot(horiz, pos[:, 3], **kw)
-            if target is not None:
-                r = np.linalg.norm(pos[:, 1:4] - target, axis=1)
-                keep = r <= 1.5 * r[0]
-                near.append(np.column_stack([pos[keep, 2], pos[keep, 1], horiz[keep],
-                                             pos[keep, 3]]))
-    if target is not None:
-        top.plot(target[1], target[0], "k*", ms=12, label="transponder")
-        if near:
-            pts = np.vstack(near + [[target[1], target[0], 0.0, target[2]]])
-            lo, hi = pts.min(axis=0), pts.max(axis=0)
-            pad = 0.05 * (hi - lo) + 1.0
-            top.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
-            top.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
-            side.set_xlim(lo[2] - pad[2], hi[2] + pad[2])
-            side.set_ylim(hi[3] + pad[3], lo[3] - pad[3])  # depth down
+            paths.append((pos, horiz, target if target is not None else pos[-1, 1:4]))
+    if paths:
+        frame = np.vstack([np.r_[pos[0, 2], pos[0, 1], 0.0, pos[0, 3]] for pos, _, _ in paths]
+                          + [np.r_[tg[1], tg[0], np.hypot(*(tg[:2] - pos[0, 1:3])), tg[2]]
+                             for pos, _, tg in paths])
+        lo, hi = frame.min(axis=0), frame.max(axis=0)
+        pad = 0.25 * (hi - lo) + 1.0
+        lo, hi = lo - pad, hi + pad
+        pts = [np.column_stack([pos[:, 2], pos[:, 1], horiz, pos[:, 3]])
+               for pos, horiz, _ in paths]
+        out = sum(1 for q in pts if np.any((q < lo) | (q > hi)))
+        top.set_xlim(lo[0], hi[0])
+        top.set_ylim(lo[1], hi[1])
+        side.set_xlim(lo[2], hi[2])
+        side.set_ylim(hi[3], lo[3])  # depth down
+        if out:
+            for a in (top, side):
+                a.text(0.98, 0.02, f"{out} of {len(pts)} paths leave the view (cut)",
+                       transform=a.transAxes, ha="right", va="bottom", fontsize=8,
+                       color="tab:gray", bbox=dict(fc="white", ec="none", alpha=0.8))
     else:
         side.invert_yaxis()
+    if target is not None:
+        top.plot(target[1], target[0], "k*", ms=12)
     top.set_xlabel("east (m)")
     top.set_ylabel("north (m)")
-    top.set_title("sample trajectories, top view")
-    top.legend(fontsize=8)
+    top.set_title("sample trajectories, top view (star: transponder)")
     side.set_xlabel("horizontal distance from the start (m)")
     side.set_ylabel("depth (m)")
     side.set_title("sample trajectories, side view")
     fig.suptitle(f"{summary['scenario']}: {summary['runs']} paired runs per law "
                  f"(seed {summary['seed']})")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    # one legend of the laws' colours, below the panels: over no data
+    fig.legend(handles=[plt.Rectangle((0, 0), 1, 1, color=colors[law], alpha=0.8, label=law)
+                        for law in laws], loc="lower center", ncol=len(laws), fontsize=9,
+               frameon=False)
     return fig
