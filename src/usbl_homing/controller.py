@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import free_direction
 from .homing import guard_current, homing_law, initial_free_direction, reference_velocity
 from .observer import observer_derivative, observer_step
 from .sensors import no_sensor_noise, predict_step, saturate_inplace
@@ -333,18 +334,17 @@ class HomingController:
             c_rate = -(e - obs0[0:3])  # the whole rate of (25): R^T ċ = -ẽ, as law_current
         d2 = self.d2
         if d2 is None:  # first sample: d20 (see homing.initial_free_direction)
+            Vd = self.gains.Vd
+            used = v_c
+            if guard or np.linalg.norm(v_c) >= Vd:
+                used = guard_current(v_c, zero, Vd, self.gains.current_limit)[0]
+            r1 = reference_velocity(d, used, Vd)[0] / Vd  # R_e's first column, (6)/(20)
             if isinstance(self.free_direction, str):
-                Vd = self.gains.Vd
-                used = v_c
-                if guard or np.linalg.norm(v_c) >= Vd:
-                    used = guard_current(v_c, zero, Vd, self.gains.current_limit)[0]
-                r1 = reference_velocity(d, used, Vd)[0] / Vd  # R_e's first column, (6)/(20)
                 d2 = initial_free_direction(r1, R, self.free_direction == "level")
-            else:
-                d2 = self.free_direction.copy()
-                if np.linalg.norm(np.cross(d2, d)) < 1e-6 * np.linalg.norm(d2):
-                    raise ParameterError("free_direction", "must not be parallel to the first "
-                                                           "fix's direction d(t0)")
+            else:  # checked against r1, the vector R_e is built on, made orthogonal to it
+                d2, refusal = free_direction(self.free_direction, r1, "free_direction")
+                if refusal:
+                    raise ParameterError("free_direction", refusal.split(": ", 1)[1])
         return e, d, rho, R, v_r, omega, v_c, (c_rate, c_accel, guard), m.has_fix, obs0, d2
 
     def _law(self, m):

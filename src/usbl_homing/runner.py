@@ -17,7 +17,7 @@ from .simulation import (BELIEVED_INSIDE, C_STATUS, C_STEP, COLUMNS, CURRENT_MOD
                          ESTIMATE_RATES, MODES, N_STATE, NOT_FINITE, RUNNING, SAMPLED, TIME_OUT,
                          LoopConfig, RunState, advance_continuous, current_at, current_pieces,
                          VEHICLE_FIELDS, kernel_records, new_run_state, records_of, write_row)
-from .checks import check_start
+from .checks import check_start, free_direction
 from .plant_full import loop_arrays
 from .scenario import POLAR_START, CurrentWarning, ScenarioError
 from .sensors import (M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED, M_PATH,
@@ -160,26 +160,24 @@ def initial_state(sc, cfg=None):
     e_true = _plain(matTvec)(R0, cfg.target - X[0:3])
     delta, rho_a = _plain(measure)(e_true, cfg.usbl)
     e, d, rho = _plain(estimate_position)(delta, rho_a, cfg.usbl)
-    if isinstance(sc.free_direction0, str):
-        # R_e's first column at t0: v_r^O / V_d (= d without a current), eqs. (6), (20).
-        Vd = sc.gains.desired_speed
-        if sc.current_mode == "known":  # used as given inside the law's domain (App. G)
-            v_c0 = R0.T @ _plain(current_at)(0.0, cfg.current_table)[0]
-            if np.linalg.norm(v_c0) >= Vd:
-                v_c0 = _plain(guard_current)(v_c0, np.zeros(3), Vd, sc.gains.current_limit)[0]
-        elif sc.current_mode == "observer":  # an estimate: guarded
-            v_c0 = np.asarray(sc.current_estimate0_body, float)
+    # R_e's first column at t0: v_r^O / V_d (= d without a current), eqs. (6), (20).
+    Vd = sc.gains.desired_speed
+    if sc.current_mode == "known":  # used as given inside the law's domain (App. G)
+        v_c0 = R0.T @ _plain(current_at)(0.0, cfg.current_table)[0]
+        if np.linalg.norm(v_c0) >= Vd:
             v_c0 = _plain(guard_current)(v_c0, np.zeros(3), Vd, sc.gains.current_limit)[0]
-        else:
-            v_c0 = np.zeros(3)
-        r1 = _plain(reference_velocity)(d, v_c0, Vd)[0] / Vd
-        d2 = _plain(initial_free_direction)(r1, R0, sc.free_direction0 == "level")
+    elif sc.current_mode == "observer":  # an estimate: guarded
+        v_c0 = np.asarray(sc.current_estimate0_body, float)
+        v_c0 = _plain(guard_current)(v_c0, np.zeros(3), Vd, sc.gains.current_limit)[0]
     else:
-        d2 = np.asarray(sc.free_direction0, float)
-        perp = d2 - (d2 @ d) * d
-        if np.linalg.norm(perp) < 1e-6 * np.linalg.norm(d2):
-            raise ScenarioError("initial.free_direction_body: must not be parallel to the initial "
-                             f"target direction d(t0) = {np.round(d, 6).tolist()}")
+        v_c0 = np.zeros(3)
+    r1 = _plain(reference_velocity)(d, v_c0, Vd)[0] / Vd
+    if isinstance(sc.free_direction0, str):
+        d2 = _plain(initial_free_direction)(r1, R0, sc.free_direction0 == "level")
+    else:  # checked against r1, the vector R_e is built on, and made orthogonal to it
+        d2, refusal = free_direction(sc.free_direction0, r1)
+        if refusal:
+            raise ScenarioError(refusal)
     X[13:16] = d2
     X[16:19] = e
     X[19:22] = sc.current_estimate0_body

@@ -120,14 +120,16 @@ FIELDS = [
     _F("vehicle.file", "special", None,
        doc="a vehicle file in the presets' format (`usbl-homing show remus100` prints one), "
            "relative to the scenario file"),
-    _F("vehicle.mass_matrix_kg", "matrix3", low=0.0, high=1e9, unit="kg",
-       doc="M of (2), added mass included (or give rigid_body_mass_kg and added_mass_kg)"),
+    _F("vehicle.mass_matrix_kg", "matrix3", low=-1e9, high=1e9, unit="kg",
+       doc="M of (2), added mass included, symmetric positive definite (off-diagonal terms "
+           "of either sign; or give rigid_body_mass_kg and added_mass_kg)"),
     _F("vehicle.rigid_body_mass_kg", "matrix3", None, low=0.0, high=1e9, unit="kg",
        doc="M_RB: the mass (3 numbers m, m, m, or 3x3); M = M_RB + M_A"),
     _F("vehicle.added_mass_kg", "matrix3", None, low=-1e9, high=1e9, unit="kg",
        doc="M_A = -diag(X_udot, Y_vdot, Z_wdot) (positive for a hull), or 3x3"),
-    _F("vehicle.inertia_kgm2", "matrix3", low=0.0, high=1e9, unit="kg m^2",
-       doc="J of (2), added inertia included (or rigid_body_inertia_kgm2 + added_inertia_kgm2)"),
+    _F("vehicle.inertia_kgm2", "matrix3", low=-1e9, high=1e9, unit="kg m^2",
+       doc="J of (2), added inertia included, symmetric positive definite (products of "
+           "inertia of either sign; or rigid_body_inertia_kgm2 + added_inertia_kgm2)"),
     _F("vehicle.rigid_body_inertia_kgm2", "matrix3", None, low=-1e9, high=1e9, unit="kg m^2",
        doc="I_RB about the body origin"),
     _F("vehicle.added_inertia_kgm2", "matrix3", None, low=-1e9, high=1e9, unit="kg m^2",

@@ -47,10 +47,13 @@ def _spd(field_name, A):
     if not np.allclose(A, A.T, rtol=1e-12, atol=0.0):
         raise ParameterError(field_name, "must be symmetric")
     eig = np.linalg.eigvalsh(A)
-    if eig[0] <= 0.0:
+    if eig[0] <= 0.0:  # the signs of the off-diagonal terms are free (products of inertia)
+        diag = np.diag(A)
+        works = (f"; its diagonal alone, {[float(f'{x:.6g}') for x in diag]}, is"
+                 if np.all(diag > 0.0) else "")
         raise ParameterError(
-            field_name, f"must be positive definite (smallest eigenvalue {eig[0]:.6g} <= 0)"
-        )
+            field_name, f"must be symmetric positive definite (smallest eigenvalue "
+                        f"{eig[0]:.6g} <= 0){works}")
     return A
 
 
