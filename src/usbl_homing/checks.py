@@ -74,24 +74,26 @@ def spectral_radius(A):
     return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
-def _largest_stable(radius, h, shrink=1.05):
-    """The largest h' <= h at which ``radius(h') <= 1 + TOL``, found by stepping down from
-    an unstable h and bisecting (to 1e-6 relative); the scan assumes small steps are stable."""
-    lo = h
-    for _ in range(2000):
-        lo /= shrink
-        if radius(lo) <= 1.0 + TOL:
-            break
-    else:
+def _largest_stable(radius, h, grow=1.02):
+    """The end of the first interval of stability: the h* with ``radius(h') <= 1 + TOL`` for
+    every h' in (0, h*], scanned upward from h / 1e4 by ``grow`` and bisected (1e-6 relative);
+    ``h`` if the whole of (0, h] is stable. (Not the largest stable h: the sampled observer's
+    region, e.g., is not an interval.)"""
+    lo = h * 1e-4
+    if radius(lo) > 1.0 + TOL:
         return 0.0
-    hi = lo * shrink
-    while hi - lo > 1e-6 * lo:
-        mid = 0.5 * (lo + hi)
-        if radius(mid) <= 1.0 + TOL:
-            lo = mid
-        else:
-            hi = mid
-    return lo
+    while lo < h:
+        hi = min(lo * grow, h)
+        if radius(hi) > 1.0 + TOL:
+            while hi - lo > 1e-6 * lo:
+                mid = 0.5 * (lo + hi)
+                if radius(mid) <= 1.0 + TOL:
+                    lo = mid
+                else:
+                    hi = mid
+            return lo
+        lo = hi
+    return h
 
 
 def rk4_limit(eigenvalues, h=None):
@@ -239,9 +241,10 @@ def check_steps(sc):
                 raise ScenarioError(
                     f"simulation.dt_s: {name} gives the eigenvalue λ = {_fmt_eig(lam[k])} 1/s; "
                     f"at dt = {sc.dt:g} s, |λ dt| = {abs(lam[k]) * sc.dt:.4g} and RK4 "
-                    f"amplifies it by |R(λ dt)| = {amp[k]:.4g} > 1, beyond RK4's stability "
-                    f"limit {edge:.4g} at {abs(angle):.0f}° from the negative real axis; use "
-                    f"dt_s <= {floor3(limit):.3g} s (or change {name.split(' (')[0]})")
+                    f"amplifies it by |R(λ dt)| = {amp[k]:.4g} > 1 (on the ray "
+                    f"{abs(angle):.0f}° from the negative real axis): beyond RK4's stability "
+                    f"limit {edge:.4g}; use dt_s <= {floor3(limit):.3g} s (or change "
+                    f"{name.split(' (')[0]})")
             if rate * sc.dt > ACCURACY:
                 warnings.warn(f"simulation.dt_s: {name} = {rate:.4g} 1/s times dt = {sc.dt:g} s "
                               f"is {rate * sc.dt:.3g}: stable, but RK4 errs noticeably (above "
@@ -278,7 +281,7 @@ def check_sampled(sc):
                     "controller.K2": "the held torque (attitude loop)",
                     "observer.k_obs": "the observer stepped at each fix"}[name]
             raise ScenarioError(
-                f"simulation.control_period_s: with {name} = {_gain_text(sc, name)}, {what} "
+                f"simulation.control_period_s: {name} = {_gain_text(sc, name)}: {what} "
                 f"sampled every {T:g} s has a discrete closed loop of spectral radius {r:.4g} "
                 f"> 1 (linearised at z = 0): unstable beyond {floor3(limit):.3g} s; use "
                 f"{works}")
