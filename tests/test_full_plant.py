@@ -7,6 +7,9 @@ files: Healey & Lienard (1993) as listed in Fossen's MSS ``CRAFT/AUV/models/npsa
 """
 
 import json
+import re
+import tomllib
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -398,3 +401,119 @@ def test_a_user_vehicle_gives_its_own_full_tables(tmp_path):
     with pytest.raises(ScenarioError, match=r"vehicle\.full\.derivatives\.N_ur: must be"):
         scenario_with("monte-carlo", vehicle={"preset": "remus100", "full": bad},
                       plant={"model": "full"}, uncertainty={"fraction": 0.0})
+
+
+# ---- docs/vehicles.md's open-loop table (issue 21, item 6): every cell computed here
+
+def reduced_preset_vehicle(name):
+    data = tomllib.loads(preset_text("paper-1"))
+    data["vehicle"] = {"preset": name, "ballast": "neutral"}
+    data["controller"]["k1"] = 0.1
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return load_scenario(data).vehicle
+
+
+def open_loop_eigenvalues(name, plant, u, h=1e-7):
+    """Eigenvalues (1/s, sorted) of straight level flight at speed u:
+    "sway-yaw" / "heave-pitch": (v, r) / (w, q) with the other motions held (the 2x2
+    M_sub ẋ = A_sub x of the sources' tables); "lateral" / "longitudinal": the whole 6-DOF
+    ν linearisation, which at level flight splits into (v, p, r) and (u, w, q) (checked);
+    "longitudinal+theta": (u, w, q, θ) with θ̇ = q and the hydrostatic moment."""
+    if plant == "reduced":
+        veh = reduced_preset_vehicle(name)
+        va = veh.arrays()
+        M = np.zeros((6, 6))
+        M[0:3, 0:3], M[3:6, 3:6] = veh.M, veh.J
+
+        def rates(x):
+            return plant_derivative(x, np.zeros(4), va, np.zeros(3))
+    else:
+        fm = preset_full_model(name)
+        fa = fm.arrays()
+        M = fm.M
+
+        def rates(x):
+            return full_derivative(x, np.zeros(6), np.zeros(4), False, fa, np.zeros(3))
+
+    def force(x):
+        return M @ rates(x)[7:13]
+
+    x0 = level_state(u)
+    A = np.zeros((6, 6))
+    for j in range(6):
+        xp, xm = x0.copy(), x0.copy()
+        xp[7 + j] += h
+        xm[7 + j] -= h
+        A[:, j] = (force(xp) - force(xm)) / (2 * h)
+    xp, xm = x0.copy(), x0.copy()
+    xp[3:7] = [np.cos(h / 2), 0.0, np.sin(h / 2), 0.0]
+    xm[3:7] = [np.cos(h / 2), 0.0, -np.sin(h / 2), 0.0]
+    a_theta = (force(xp) - force(xm)) / (2 * h)
+    lat, lon = [1, 3, 5], [0, 2, 4]
+
+    def split(Ms, As, n_nu=6):
+        """Eigenvalues of Ms⁻¹As, each given to the set (lateral or longitudinal) that holds
+        most of its eigenvector's ν part (NPS AUV II's I_xy = I_yz = -13.6 kg m² couple the
+        two sets a little; the reduced plant and REMUS 100 not at all)."""
+        lam, vec = np.linalg.eig(np.linalg.solve(Ms, As))
+        w_lat = np.linalg.norm(vec[lat], axis=0)
+        w_lon = np.linalg.norm(vec[[k for k in range(Ms.shape[0]) if k not in lat]], axis=0)
+        assert np.all(np.maximum(w_lat, w_lon) > 50 * np.minimum(w_lat, w_lon))
+        return (np.sort_complex(lam[w_lat > w_lon]), np.sort_complex(lam[w_lat < w_lon]))
+
+    def held(rows):
+        return np.sort_complex(np.linalg.eigvals(np.linalg.solve(M[np.ix_(rows, rows)],
+                                                                 A[np.ix_(rows, rows)])))
+    lateral, longitudinal = split(M, A)
+    M7, A7 = np.eye(7), np.zeros((7, 7))
+    M7[0:6, 0:6], A7[0:6, 0:6], A7[0:6, 6] = M, A, a_theta
+    A7[6, 4] = 1.0  # θ̇ = q at level flight
+    lateral7, with_theta = split(M7, A7)
+    np.testing.assert_allclose(lateral7, lateral, rtol=1e-4)  # θ touches it via I_xy only
+    return {"sway-yaw": held([1, 5]), "heave-pitch": held([2, 4]), "lateral": lateral,
+            "longitudinal": longitudinal, "longitudinal+theta": with_theta}
+
+
+def _cell_numbers(cell):
+    """'-0.032 ± 0.126j, **+0.829**' -> sorted complex numbers."""
+    out = []
+    for re_, im in re.findall(r"([+-]?\d+\.\d+)(?: ± (\d+\.\d+)j)?", cell.replace("*", "")):
+        if im:
+            out += [complex(float(re_), float(im)), complex(float(re_), -float(im))]
+        else:
+            out.append(complex(float(re_), 0.0))
+    return np.sort_complex(np.array(out))
+
+
+def test_open_loop_table_in_the_docs_is_computed():
+    """Every number in docs/vehicles.md's open-loop table, to its printed precision: the held
+    2x2 blocks and the 6-DOF ones are different numbers (NPS AUV II at 1.5 m/s: sway-yaw held
+    -0.1534 / -0.5499, 6-DOF lateral -0.1508 / -0.5508 / -1.597)."""
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "vehicles.md").read_text()
+    lines = doc.split("## Open-loop stability")[1].splitlines()
+    head = next(k for k, line in enumerate(lines) if line.startswith("| vehicle, u |"))
+    rows = [r for r in lines[head + 2:head + 20] if r.startswith("|")]
+    rows = rows[:next((k for k in range(len(rows)) if not rows[k].startswith("| ")), len(rows))]
+    assert len(rows) == 8
+    names = {"NPS AUV II": "npsauv2", "REMUS 100": "remus100"}
+    keys = ("sway-yaw", "heave-pitch", "lateral", "longitudinal", "longitudinal+theta")
+    for row in rows:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        vehicle, speed = cells[0].rsplit(", ", 1)
+        plant = "reduced" if cells[1] == "reduced" else "full"
+        got = open_loop_eigenvalues(names[vehicle], plant, float(speed.split()[0]))
+        for key, cell in zip(keys, cells[2:]):
+            shown = _cell_numbers(cell)
+            assert len(shown) == len(got[key]), (row, key)
+            np.testing.assert_allclose(shown, got[key], rtol=0, atol=6e-4, err_msg=f"{row} {key}")
+            # bold marks exactly the unstable ones
+            bold = [float(x) > 0 for x in re.findall(r"\*\*([+-]?\d+\.\d+)", cell)]
+            assert all(bold) and len(bold) == len({round(z.real, 3) for z in got[key]
+                                                    if z.real > 5e-4}), (row, key)
+    nps = open_loop_eigenvalues("npsauv2", "full", 1.5)
+    np.testing.assert_allclose(nps["sway-yaw"].real, [-0.5499, -0.1534], atol=1e-4)
+    np.testing.assert_allclose(nps["heave-pitch"].real, [-0.6402, -0.4725], atol=1e-4)
+    remus = open_loop_eigenvalues("remus100", "full", 1.5)
+    for key in ("sway-yaw", "heave-pitch"):
+        np.testing.assert_allclose(remus[key].real, [-2.2737, 0.9952], atol=1e-4)

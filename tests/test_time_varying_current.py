@@ -46,11 +46,17 @@ def test_cubic_pieces_are_scipys_clamped_spline(rng):
         np.testing.assert_allclose(c, SPLINE(t), rtol=0, atol=1e-13)
         np.testing.assert_allclose(c_dot, SPLINE(t, 1), rtol=0, atol=1e-15)
         np.testing.assert_allclose(c_ddot, SPLINE(t, 2), rtol=0, atol=1e-16)
-    # held outside the samples, with no rate
-    for t, end in ((-5.0, 0), (445.0, -1), (900.0, -1)):
+    # held outside the samples, with no rate, once the C² transition of one end segment
+    # (37 s before, 95 s after) is over; at the end samples v̈_c is the spline's (issue 21)
+    for t, end in ((-37.0, 0), (-40.0, 0), (540.0, -1), (900.0, -1)):
         c, c_dot, c_ddot = current_at(t, table)
         np.testing.assert_array_equal(c, VELOCITIES[end])
         assert not np.any(c_dot) and not np.any(c_ddot)
+    for t, end in ((0.0, 0), (445.0, -1)):
+        c, c_dot, c_ddot = current_at(t, table)
+        np.testing.assert_array_equal(c, VELOCITIES[end])
+        np.testing.assert_allclose(c_dot, 0.0, atol=1e-15)
+        np.testing.assert_allclose(c_ddot, SPLINE(t, 2), rtol=0, atol=1e-16)
     # linear: np.interp, the segment's slope, no second derivative
     lin = current_pieces(samples, "linear")
     for t in rng.uniform(0.0, 445.0, 50):

@@ -228,7 +228,8 @@ FIELDS = [
     _F("simulation.t_max_s", "number", 2000.0, low=0.0, low_open=True, high=1e7, unit="s",
        doc="end of the run if the vehicle does not arrive"),
     _F("simulation.stop_radius_m", "special", "r_min", low=0.0, low_open=True, high=1e7,
-       unit="m", doc="\"r_min\" (R_min of (14), or (23) with a current) or metres"),
+       unit="m", doc="\"r_min\" (R_min of (14), or (23) with a current; with a non-diagonal "
+                     "M also (81), proven without a current only) or metres"),
     _F("simulation.allow_inside_r_min", "bool", False,
        doc="accept a stop radius inside R_min, where the theorems do not hold"),
     _F("simulation.log_every", "integer", 10, low=1, high=1e9,

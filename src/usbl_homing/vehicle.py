@@ -118,7 +118,8 @@ class Vehicle:
 
     def r_min(self, desired_speed, with_current=False):
         """The smallest radius for which the theorems hold: (14), or (23) with a current;
-        with a non-diagonal M, also (81) of Appendix J."""
+        with a non-diagonal M, also (81) of Appendix J (proven there without a current only;
+        with one, max((23), (81)) assumes (81) carries over as printed)."""
         Yv, Zw = self.linear_damping[1], self.linear_damping[2]
         factor = 2.0 if with_current else 1.0
         r = factor * self.M[0, 0] * desired_speed / min(Yv, Zw)
