@@ -343,3 +343,80 @@ def test_cubic_current_run_past_its_last_sample_follows_appendix_e():
                                                  velocities=SHARP, t_max=300.0)))
     traj = simulate(sc)
     assert deviation_from_appendix_e(traj, sc.gains) <= 1e-7
+
+
+# ---------------------------------------------------------------- the step API on plant (2)
+
+def plant2_rk4(x, tau, dt, veh):
+    """One RK4 step of the paper's plant, written from (1)-(2) with W = B (g_v = 0):
+    ṗ = R v, q̇ = ½ q ⊗ (0, ω), M v̇ = -S(ω)Mv - D_v(v)v + [τ_u, 0, 0],
+    J ω̇ = -S(v)Mv - S(ω)Jω - D_ω(ω)ω - S(r_B)Rᵀ[0, 0, B] + u_ω. x = [p, q (w, x, y, z), v, ω]."""
+    M, J, lin, quad, r_B, B = veh.M, veh.J, veh.linear_damping, veh.quadratic_damping, \
+        veh.r_B, veh.buoyancy_N
+
+    def rot(q):
+        w, a, b, c = q / np.linalg.norm(q)
+        return np.array([[1 - 2 * (b * b + c * c), 2 * (a * b - w * c), 2 * (a * c + w * b)],
+                         [2 * (a * b + w * c), 1 - 2 * (a * a + c * c), 2 * (b * c - w * a)],
+                         [2 * (a * c - w * b), 2 * (b * c + w * a), 1 - 2 * (a * a + b * b)]])
+
+    def f(x):
+        q, v, w = x[3:7], x[7:10], x[10:13]
+        R = rot(q)
+        qdot = 0.5 * np.array([-q[1:] @ w, *(q[0] * w + np.cross(q[1:], w))])
+        vdot = np.linalg.solve(M, -np.cross(w, M @ v) - (lin[0:3] + quad[0:3] * np.abs(v)) * v
+                               + np.array([tau[0], 0.0, 0.0]))
+        wdot = np.linalg.solve(J, -np.cross(v, M @ v) - np.cross(w, J @ w)
+                               - (lin[3:6] + quad[3:6] * np.abs(w)) * w
+                               - np.cross(r_B, R.T @ np.array([0.0, 0.0, B])) + tau[1:4])
+        return np.concatenate([R @ v, qdot, vdot, wdot])
+    k1 = f(x)
+    k2 = f(x + 0.5 * dt * k1)
+    k3 = f(x + 0.5 * dt * k2)
+    k4 = f(x + dt * k3)
+    x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    x[3:7] /= np.linalg.norm(x[3:7])
+    return x
+
+
+def step_api_deviation(T, t_end):
+    """HomingController.step every T on plant2_rk4 (the command held over T), noise-free
+    plane-wave fixes; max |z - Appendix E| (scipy, from the first z) over [0, t_end]."""
+    from scipy.integrate import solve_ivp
+    from test_known_current import appendix_e_rhs
+    from usbl_homing.controller import HomingController, Measurement
+    from usbl_homing.runner import initial_state, loop_config
+    from usbl_homing.usbl import measure
+    sc = load_scenario("paper-1")
+    assert sc.vehicle.weight_N == sc.vehicle.buoyancy_N
+    cfg = loop_config(sc)
+    ctl = HomingController.from_scenario(sc)
+    x = initial_state(sc, cfg)[0:13].copy()
+    zs = []
+    n = int(round(t_end / T))
+    for _ in range(n + 1):
+        w, a, b, c = x[3:7]
+        R = np.array([[1 - 2 * (b * b + c * c), 2 * (a * b - w * c), 2 * (a * c + w * b)],
+                      [2 * (a * b + w * c), 1 - 2 * (a * a + c * c), 2 * (b * c - w * a)],
+                      [2 * (a * c - w * b), 2 * (b * c + w * a), 1 - 2 * (a * a + b * b)]])
+        tdoa, rho = measure(R.T @ (sc.target_ned - x[0:3]), cfg.usbl)
+        cmd = ctl.step(Measurement(tdoa, rho, x[7:10], x[10:13], x[3:7], np.zeros(3)), T)
+        zs.append(cmd.z)
+        x = plant2_rk4(x, cmd.tau, T, sc.vehicle)
+    Z = np.array(zs)
+    t = np.arange(n + 1) * T
+    g = sc.gains
+    sol = solve_ivp(appendix_e_rhs(np.asarray(g.K2), np.asarray(g.K3), g.k1), (0.0, t[-1]),
+                    Z[0], t_eval=t, method="DOP853", rtol=1e-12, atol=1e-14)
+    return float(np.max(np.abs(sol.y.T - Z)))
+
+
+def test_step_api_on_an_independent_plant_follows_appendix_e_as_T_shrinks():
+    """The step API flies plant (2) integrated here (not the package's plant): z follows
+    Appendix E up to the zero-order hold's first-order error, which halves with T: 7.0e-4 at
+    100 Hz and 3.4e-4 at 200 Hz over the first 30 s (the same over 100 s; the simulator's
+    sampled mode at 100 Hz: 6.2e-4 over the whole run)."""
+    coarse = step_api_deviation(0.01, 30.0)
+    fine = step_api_deviation(0.005, 30.0)
+    assert coarse < 2e-3
+    assert coarse / fine == pytest.approx(2.0, rel=0.15)

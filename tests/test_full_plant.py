@@ -517,3 +517,46 @@ def test_open_loop_table_in_the_docs_is_computed():
     remus = open_loop_eigenvalues("remus100", "full", 1.5)
     for key in ("sway-yaw", "heave-pitch"):
         np.testing.assert_allclose(remus[key].real, [-2.2737, 0.9952], atol=1e-4)
+
+
+@pytest.mark.parametrize("name", ["npsauv2", "remus100"])
+def test_unforced_undamped_full_plant_conserves_energy_with_its_cg(name):
+    """With the sources' own centre of gravity (z_G = 6.1 cm NPS, 1.96 cm REMUS, below the
+    CB at the origin), W = B and no damping, the energy ½ νᵀ M ν + U is constant, with the
+    potential of the restoring moment written here: U = -W z_G R33 (R33 = cos φ cos θ, the
+    body z axis' NED down component). 40 s from a tilted, tumbling start, RK4 at 0.005 s;
+    U changes by a sizeable part of the kinetic energy on the way."""
+    import tomllib
+    from importlib import resources
+    data = tomllib.loads((resources.files("usbl_homing") / "vehicles" / f"{name}.toml")
+                         .read_text())["full"]
+    data = {k: v for k, v in data.items() if k not in (
+        "derivatives", "crossflow", "fins", "propeller", "propeller_wake")}
+    data["derivatives"] = {}
+    data["buoyancy_N"] = data["weight_N"]
+    data["added_mass_coriolis"] = True
+    z_G = data["center_of_gravity_m"][2]
+    assert z_G > 0.0 and data["center_of_gravity_m"][:2] == [0.0, 0.0]
+    fm = full_model_from_table(data)
+    fa = fm.arrays()
+    W = data["weight_N"]
+    x = level_state(1.0)
+    phi, theta = 0.4, -0.3
+    x[3:7] = [np.cos(phi / 2) * np.cos(theta / 2), np.sin(phi / 2) * np.cos(theta / 2),
+              np.cos(phi / 2) * np.sin(theta / 2), -np.sin(phi / 2) * np.sin(theta / 2)]
+    x[8:13] = [0.2, -0.1, 0.3, -0.2, 0.1]
+    work, s = np.empty((5, 13)), np.empty(N_SCRATCH)
+
+    def energy(x):
+        qw, qx, qy, qz = x[3:7] / np.linalg.norm(x[3:7])
+        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        nu = x[7:13]
+        return 0.5 * nu @ fm.M @ nu, -W * z_G * r33
+    kin0, pot0 = energy(x)
+    spread = []
+    for _ in range(8000):
+        rk4_full_inplace(x, np.zeros(6), np.zeros(4), False, 0.005, fa, np.zeros(3), work, s)
+        spread.append(energy(x)[1])
+    kin, pot = energy(x)
+    assert kin + pot == pytest.approx(kin0 + pot0, abs=1e-7 * kin0)
+    assert max(spread) - min(spread) > 0.05 * kin0  # the potential takes part

@@ -173,3 +173,53 @@ def test_step_api_with_sparse_fixes_reproduces_the_simulator(current):
                                atol=1e-8)
     assert traj.summary()["usbl_fixes"]["used"] == 31  # t = 0, 1, ..., 30 s
     np.testing.assert_allclose(x, traj.final_state[0:13], rtol=1e-9, atol=1e-8)
+
+
+def test_omega_d_dot_matches_finite_difference_in_a_time_varying_current(rng):
+    """As above with a known current that varies in NED (a cubic series, |ċ| up to 1e-2 m/s²,
+    |c̈| up to 6e-4 m/s³): ω̇_d uses the current's rate and acceleration (H8)-(H11), and the
+    central difference runs the closed loop in time, current included."""
+    from usbl_homing.scenario import CurrentModel
+    base = load_scenario("close-range")
+    times = np.array([0.0, 20.0, 45.0, 70.0, 100.0])
+    vels = np.array([[0.3, -0.6, 0.0], [0.6, -0.2, 0.1], [0.1, 0.4, -0.1], [-0.4, 0.3, 0.05],
+                     [-0.2, -0.3, 0.0]])
+    current = CurrentModel(model="series", mean_ned=vels[0], times_s=times, velocities_ned=vels,
+                           interpolation="cubic")
+
+    def at(t, X, q_ref, cfg):
+        R, e, d, rho, v_r, omega = sense(X, cfg.target, cfg.usbl)
+        v_c, c_rate, c_accel, guard = law_current(t, X, R, omega, e, cfg)
+        assert np.linalg.norm(c_accel) > 0
+        out = homing_law(d, rho, v_r, np.array(v_c), np.array(c_rate), np.array(c_accel),
+                         omega, R, X[13:16], q_ref, cfg.gains, cfg.veh_law, np.zeros(3), False,
+                         guard)
+        return out[5], out[6], out[2]
+    for trial in range(4):
+        sc = dataclasses.replace(
+            base, current=current, current_ned=vels[0], current_mode="known",
+            position0_ned=rng.uniform(-40, 40, 3), target_ned=np.array([0.0, 0.0, 60.0]),
+            euler0=rng.uniform(-0.5, 0.5, 3) * [1, 1, 6],
+            velocity0_body=rng.normal(size=3) * [1.0, 0.4, 0.4],
+            rate0_body=rng.normal(size=3) * 0.1)
+        cfg = loop_config(sc)
+        X = initial_state(sc, cfg)
+        t = 0.0
+        q_ref = at(t, X, np.array([1.0, 0, 0, 0]), cfg)[2]
+        for _ in range(50 + 300 * trial):  # into the spline: t = 0.5, 3.5, 6.5, 9.5 s
+            X = rk4_closed_loop(t, X, q_ref, 0.01, cfg)
+            t += 0.01
+            q_ref = at(t, X, q_ref, cfg)[2]
+        wd, wd_dot, _ = at(t, X, q_ref, cfg)
+        h = 1e-4
+        wp = at(t + h, rk4_closed_loop(t, X, q_ref, h, cfg), q_ref, cfg)[0]
+        wm = at(t - h, rk4_closed_loop(t, X, q_ref, -h, cfg), q_ref, cfg)[0]
+        fd = (wp - wm) / (2 * h)
+        np.testing.assert_allclose(wd_dot, fd, rtol=1e-5, atol=1e-8 * (1 + np.abs(fd).max()))
+        # the current's own terms matter here: without them ω̇_d would miss the difference
+        R, e, d, rho, v_r, omega = sense(X, cfg.target, cfg.usbl)
+        v_c = law_current(t, X, R, omega, e, cfg)[0]
+        frozen = homing_law(d, rho, v_r, np.array(v_c), np.zeros(3), np.zeros(3), omega, R,
+                            X[13:16], q_ref, cfg.gains, cfg.veh_law, np.zeros(3), False,
+                            False)[6]
+        assert np.linalg.norm(frozen - fd) > 100 * np.linalg.norm(wd_dot - fd)

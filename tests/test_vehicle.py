@@ -347,3 +347,27 @@ def test_r_min_nondiagonal_respects_eq81(quad_):
     assert r >= r14 and r >= r_81
     # Hand values for M_FULL (m12 = 3, m13 = 2): (81) = max(6/Y_|v|v, 5/Z_|w|w).
     assert r_81 == pytest.approx(max(6.0 / quad_[1], 5.0 / quad_[2]), rel=1e-15)
+
+
+@pytest.mark.parametrize("signs", [(-1, -1), (-1, 1), (1, -1)], ids=["--", "-+", "+-"])
+def test_r_min_eq81_with_negative_couplings(signs):
+    """(81) with m12 or m13 negative: Appendix J's bound (88) takes |v||w| (m12|w| + m13|v|),
+    so the magnitudes enter; a negative coupling gives the R_min of its positive mirror
+    (written out here with |m12|, |m13|), never a smaller one."""
+    quad_ = np.array([20.0, 0.05, 0.08, 1.0, 10.0, 12.0])  # (81) dominates
+    M = M_FULL.copy()
+    M[0, 1] = M[1, 0] = signs[0] * abs(M_FULL[0, 1])
+    M[0, 2] = M[2, 0] = signs[1] * abs(M_FULL[0, 2])
+    assert np.linalg.eigvalsh(M)[0] > 0
+    m12, m13 = abs(M[0, 1]), abs(M[0, 2])
+    r_81 = max(max(2 * m12, m12 + m13) / quad_[1], max(m12 + m13, 2 * m13) / quad_[2])
+    r14 = M[0, 0] * 1.0 / min(LIN[1], LIN[2])
+    assert r_81 > r14
+    veh = make_vehicle(M=M, quad_=quad_)
+    assert veh.r_min(1.0) == pytest.approx(r_81, rel=1e-14)
+    assert veh.r_min(1.0) == pytest.approx(make_vehicle(M=M_FULL, quad_=quad_).r_min(1.0),
+                                           rel=1e-14)
+    # (81) as printed with the signed entries is never larger, and smaller with m12 < 0
+    assert r81(M, quad_[1], quad_[2]) <= r_81
+    if signs[0] < 0:
+        assert r81(M, quad_[1], quad_[2]) < r_81
