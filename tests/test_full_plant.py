@@ -94,6 +94,7 @@ def eig(M, A):
 
 
 @pytest.mark.parametrize("name, tables, u", [("npsauv2", nps_tables, 2.0),
+                                              ("npsauv2", nps_tables, 1.5),
                                               ("remus100", remus_tables, 1.5),
                                               ("remus100", remus_tables, 2.0)])
 def test_linearised_eigenvalues_equal_the_source_table(name, tables, u):

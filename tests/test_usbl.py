@@ -308,3 +308,46 @@ def test_fix_from_arrival_times_equals_the_136_pair_estimator(model):
         assert rho == pytest.approx(rho_ref, rel=1e-12)
         if model == "plane-wave":  # noise-free plane waves: the estimator is exact (eq. 4)
             np.testing.assert_allclose(e, e_body, rtol=1e-9, atol=1e-9 * rho_ref)
+
+
+@pytest.mark.parametrize("name", list(ARRAYS))
+def test_spherical_bound_derived_here(name):
+    """The spherical-wave bound derived in the test, step by step, not taken from the package:
+    (i) receiver r_i (|r_i| <= a) hears the transponder at e = ρd after |e - r_i|/c, and
+    |e - r_i| - (ρ - dᵀr_i) = (|r_i|² - (dᵀr_i)²) / (|e - r_i| + ρ - dᵀr_i) lies in
+    [0, a²/(2(ρ - a))], since the numerator is at most a² and the denominator at least
+    2(ρ - a); (ii) so each TDOA differs from the plane-wave one of eq. (3) by at most
+    b = a²/(2(ρ - a))/c, and the vector of M of them by at most √M b; (iii) eq. (4) is least
+    squares with the matrix -H_R/c, whose pseudo-inverse has norm c/σ_min(H_R), so the
+    unnormalised direction moves by at most √M a²/(2(ρ - a) σ_min(H_R)); (iv) for a unit d,
+    |x/|x| - d| <= 2|x - d|. Each step is checked numerically; the bound is then the
+    package's."""
+    rec = np.asarray(ARRAYS[name], float)
+    c = 1500.0
+    ra = ReceiverArray(rec, sound_speed_mps=c, measurement_model="spherical")
+    arr = ra.arrays()
+    a = np.max(np.linalg.norm(rec, axis=1))
+    pairs = pairs_paper_order(len(rec))
+    H = np.array([rec[i] - rec[j] for i, j in pairs])
+    smin = np.linalg.svd(H, compute_uv=False)[-1]
+    rng = np.random.default_rng(37)
+    worst = 0.0
+    for d in random_unit_vectors(rng, 300):
+        rho = rng.uniform(2.0 * a, 3000.0)
+        e = rho * d
+        path = np.linalg.norm(e[None, :] - rec, axis=1)
+        excess = path - (rho - rec @ d)
+        b_path = a * a / (2.0 * (rho - a))
+        assert np.all(excess >= -1e-12) and np.all(excess <= b_path * (1 + 1e-9))  # (i)
+        delta, _ = measure(e, arr)
+        plane = np.array([-(rec[i] - rec[j]) @ d / c for i, j in pairs])
+        assert np.linalg.norm(delta - plane) <= np.sqrt(len(pairs)) * b_path / c * (1 + 1e-9)
+        x = np.linalg.lstsq(-H / c, delta, rcond=None)[0]  # (4), unnormalised
+        assert np.linalg.norm(x - d) <= np.sqrt(len(pairs)) * b_path / smin * (1 + 1e-9)  # (iii)
+        d_hat = estimate_position(delta, np.linalg.norm(e), arr)[1]
+        np.testing.assert_allclose(d_hat, x / np.linalg.norm(x), atol=1e-12)
+        bound = 2.0 * np.sqrt(len(pairs)) * b_path / smin
+        assert np.linalg.norm(d_hat - d) <= bound  # (iv)
+        assert ra.direction_error_bound(rho) == pytest.approx(bound, rel=1e-12)
+        worst = max(worst, np.linalg.norm(d_hat - d) / bound)
+    assert worst > 0.01  # not vacuous
