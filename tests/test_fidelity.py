@@ -169,7 +169,8 @@ def test_rk4_polynomial_and_its_limits():
     assert checks.rk4_limit([-1.0]) == pytest.approx(2.78529, abs=1e-5)
     lim = checks.rk4_limit([np.exp(1j * np.radians(123.0))])
     assert lim == pytest.approx(2.6156, abs=1e-4)
-    assert abs(checks.rk4_factor(lim * np.exp(1j * np.radians(123.0)))) == pytest.approx(1, abs=1e-5)
+    edge = lim * np.exp(1j * np.radians(123.0))
+    assert abs(checks.rk4_factor(edge)) == pytest.approx(1, abs=1e-5)
     # the imaginary axis: |R(iy)|² = 1 - y⁶/72 + y⁸/576, stable up to y = √8
     assert checks.rk4_limit([1j]) == pytest.approx(np.sqrt(8.0), abs=1e-5)
     # a brute-force scan of the ray agrees
@@ -350,7 +351,8 @@ def test_cubic_current_run_past_its_last_sample_follows_appendix_e():
 def plant2_rk4(x, tau, dt, veh):
     """One RK4 step of the paper's plant, written from (1)-(2) with W = B (g_v = 0):
     ṗ = R v, q̇ = ½ q ⊗ (0, ω), M v̇ = -S(ω)Mv - D_v(v)v + [τ_u, 0, 0],
-    J ω̇ = -S(v)Mv - S(ω)Jω - D_ω(ω)ω - S(r_B)Rᵀ[0, 0, B] + u_ω. x = [p, q (w, x, y, z), v, ω]."""
+    J ω̇ = -S(v)Mv - S(ω)Jω - D_ω(ω)ω - S(r_B)Rᵀ[0, 0, B] + u_ω;
+    x = [p, q (w, x, y, z), v, ω]."""
     M, J, lin, quad, r_B, B = veh.M, veh.J, veh.linear_damping, veh.quadratic_damping, \
         veh.r_B, veh.buoyancy_N
 

@@ -18,7 +18,6 @@ import warnings
 import numpy as np
 
 RK4_LIMIT = 2.785  # |λ dt| at the edge of RK4's stability region on the negative real axis
-ZOH_LIMIT = 2.0  # k1 T of a held surge command without drag (forward Euler on ż1 = -k1 z1)
 ACCURACY = 0.5  # |λ dt| above which RK4 errs by more than ~4e-4 per step (warned)
 TOL = 1e-12  # |R| or a spectral radius up to 1 + TOL counts as stable (rounding)
 # d20 closer than this to ±r1 (the first column of R_e) is refused. R_e's second column is
@@ -144,8 +143,8 @@ def _cruise_damping(vehicle, speed):
 def sampled_law_matrix(gains, vehicle, T):
     """The sampled law's discrete closed loop in (z3, ω), linearised at z = 0 far from the
     target (ω_l -> 0, ω_g = -ω), with the torque held over T (zero-order hold):
-    ż3 = -½ω, ω̇ = -J⁻¹D_ω ω + a_k with a_k = J⁻¹D_ω ω_k + K2 ż3_k + z3_k - K3 z4_k the
-    angular acceleration (22) commands at t_k (z4 = ω - K2 z3), propagated exactly by the
+    ż3 = -½ω, ω̇ = -J⁻¹D_ω ω + a_k, with a_k = J⁻¹D_ω ω_k + K2 ż3_k + z3_k - K3 z4_k
+    the angular acceleration (22) commands at t_k (z4 = ω - K2 z3), propagated exactly by the
     exponential of the augmented matrix [[A, B], [0, 0]] T. The roll row is then replaced:
     d2 is turned by the held ω_g (exp(S(ω_g) T) d2), so z3's component about r1 = i_x
     advances by -½ T ω_x(t_k), not by the integral of ω_x."""

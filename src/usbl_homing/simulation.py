@@ -109,16 +109,18 @@ def current_pieces(samples, interpolation="linear"):
     """The current as a piecewise cubic in NED for the compiled loop, from samples
     [t_k, v_n, v_e, v_d] (one row: a constant current). Row k holds [t_k, a0, a1, a2, a3]
     (each a 3-vector) with v_c(t) = a0 + a1 τ + a2 τ² + a3 τ³, τ = t - t_k, on [t_k, t_k+1);
-    the last row holds the last sample, and the ends are held constant outside the samples.
+    the last row holds the last sample (for ``cubic``, after the transition below), and the
+    ends are held constant outside the samples.
 
     ``linear``: a2 = a3 = 0 (v_c is C⁰, its rate jumps at the samples). ``cubic``: the C²
     cubic spline through the samples with zero rate at the first and last one ("clamped"),
     joined to the held end values by three rows at each end (``_end_rows``, over the length
     of the end segment) that bring v̈_c to zero, so that v_c is C² over the whole time line
     (a held end after a clamped spline alone is only C¹: v̈_c jumped by m at the end samples
-    and RK4 steps across them erred by about dt |m| / 6). The spline's second derivatives m_k solve the tridiagonal
-    system h_{k-1} m_{k-1} + 2(h_{k-1} + h_k) m_k + h_k m_{k+1} = 6(δ_k - δ_{k-1}), δ_k the
-    slope of segment k, with δ_{-1} = δ_{N-1} = 0 (the clamped ends); solved in O(N) below."""
+    and RK4 steps across them erred by about dt |m| / 6). The spline's second derivatives
+    m_k solve the tridiagonal system h_{k-1} m_{k-1} + 2(h_{k-1} + h_k) m_k + h_k m_{k+1} =
+    6(δ_k - δ_{k-1}), δ_k the slope of segment k, with δ_{-1} = δ_{N-1} = 0 (the clamped
+    ends); solved in O(N) below."""
     samples = np.asarray(samples, dtype=float)
     t, y = samples[:, 0], samples[:, 1:4]
     n = t.size
