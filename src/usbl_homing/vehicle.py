@@ -47,10 +47,13 @@ def _spd(field_name, A):
     if not np.allclose(A, A.T, rtol=1e-12, atol=0.0):
         raise ParameterError(field_name, "must be symmetric")
     eig = np.linalg.eigvalsh(A)
-    if eig[0] <= 0.0:
+    if eig[0] <= 0.0:  # the signs of the off-diagonal terms are free (products of inertia)
+        diag = np.diag(A)
+        works = (f"; its diagonal alone, {[float(f'{x:.6g}') for x in diag]}, is"
+                 if np.all(diag > 0.0) else "")
         raise ParameterError(
-            field_name, f"must be positive definite (smallest eigenvalue {eig[0]:.6g} <= 0)"
-        )
+            field_name, f"must be symmetric positive definite (smallest eigenvalue "
+                        f"{eig[0]:.6g} <= 0){works}")
     return A
 
 
@@ -115,7 +118,8 @@ class Vehicle:
 
     def r_min(self, desired_speed, with_current=False):
         """The smallest radius for which the theorems hold: (14), or (23) with a current;
-        with a non-diagonal M, also (81) of Appendix J."""
+        with a non-diagonal M, also (81) of Appendix J (proven there without a current only;
+        with one, max((23), (81)) assumes (81) carries over as printed)."""
         Yv, Zw = self.linear_damping[1], self.linear_damping[2]
         factor = 2.0 if with_current else 1.0
         r = factor * self.M[0, 0] * desired_speed / min(Yv, Zw)
