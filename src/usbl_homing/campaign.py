@@ -337,18 +337,18 @@ def _source_dict(scenario):
         return scenario
     import tomllib
 
-    from .scenario import preset_text, scenario_presets
+    from .scenario import _read_text, parse_toml, preset_text, scenario_presets
 
     path = Path(str(scenario))
     if isinstance(scenario, str) and scenario in scenario_presets() and not path.exists():
         text = preset_text(scenario)
     elif path.is_file():
-        text = path.read_text()
+        text = _read_text(path, str(scenario))  # UTF-8, at most 50 MB: the loader's reader
     else:
         raise ScenarioError(f"{scenario}: no such scenario file or preset (presets: "
                             f"{', '.join(scenario_presets())})")
     try:
-        data = tomllib.loads(text)
+        data = parse_toml(text, str(scenario))  # no RecursionError, 64-bit integers
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{scenario}: TOML syntax error: {exc}") from None
     data.setdefault("name", path.stem if path.is_file() else str(scenario))

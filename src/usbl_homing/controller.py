@@ -38,6 +38,71 @@ def _vector(name, value, n):
     return a
 
 
+# Bounds of the step API's inputs, from the loader's field table (scenario.FIELDS), so a
+# value the loader would refuse in a scenario is refused here too, naming the argument:
+# name -> (low, high, unit, what they come from).
+def _bounds():
+    from .scenario import FIELD
+
+    def rng(key, scale=1.0):
+        f = FIELD[key]
+        return f.low * scale, f.high * scale, f.unit, key
+
+    pos = FIELD["target.position_ned_m"]
+    span = pos.high - pos.low  # a fix: the target minus the vehicle, each in its box
+    n_max = FIELD["array.receivers_m"]
+    baseline = (n_max.high - n_max.low) * np.sqrt(3.0)  # the widest receiver pair
+    b = {
+        "velocity_water_mps": rng("initial.velocity_body_mps"),
+        "angular_velocity_radps": rng("initial.angular_velocity_body_radps"),
+        "current_ned_mps": rng("current.velocity_ned_mps"),
+        "current_estimate0": rng("observer.initial_current_body_mps"),
+        # no field: the Gym observation's box (1 g, and 1 g/s)
+        "current_rate_ned_mps2": (-10.0, 10.0, "m/s^2", "a bound of 1 g"),
+        "current_accel_ned_mps3": (-10.0, 10.0, "m/s^3", "a bound of 1 g/s"),
+        "position_body_m": (-span, span, "m", "target.position_ned_m - "
+                                              "initial.position_ned_m"),
+        "target_position_ned_m": rng("target.position_ned_m"),
+        "vehicle_position_ned_m": rng("initial.position_ned_m"),
+        "mount_position_m": rng("array.mount_position_m"),
+        "range_m": (RANGE_MIN, span * np.sqrt(3.0), "m", "the diagonal of the positions' box"),
+        "tdoa_s": (-baseline / FIELD["array.sound_speed_mps"].low,
+                   baseline / FIELD["array.sound_speed_mps"].low, "s",
+                   "array.receivers_m over array.sound_speed_mps"),
+        "fix_age_s": (0.0, FIELD["simulation.t_max_s"].high, "s", "simulation.t_max_s"),
+        "dt": rng("simulation.control_period_s"),
+        "k_obs": rng("observer.k_obs"),
+        "free_direction": rng("initial.free_direction_body"),
+    }
+    b.update(e=b["position_body_m"], v_r=b["velocity_water_mps"],
+             omega=b["angular_velocity_radps"])
+    return b
+
+
+RANGE_MIN = 1e-6  # m: the direction d = e / ρ of a shorter fix is not computed reliably
+_BOUNDS = {}
+
+
+def _in_bounds(name, a):
+    """``a`` (finite) within the bounds of ``name``, or a ValueError naming it."""
+    if not _BOUNDS:
+        _BOUNDS.update(_bounds())
+    lo, hi, unit, source = _BOUNDS[name]
+    arr = np.atleast_1d(a)
+    if np.any(arr < lo) or np.any(arr > hi):
+        each = "each value " if np.ndim(a) else ""
+        shown = np.round(arr, 12).tolist() if arr.size <= 8 else f"{arr.size} values up to " \
+            f"{float(np.max(np.abs(arr))):.6g}"
+        raise ParameterError(name, f"{each}must be in [{lo:g}, {hi:g}] {unit} (the range of "
+                                   f"{source}), got {shown if np.ndim(a) else float(a):}")
+    return a
+
+
+def _bounded(name, value, n):
+    """``_vector`` within the bounds of ``name``."""
+    return _in_bounds(name, _vector(name, value, n))
+
+
 def _finite(name, value, positive=False):
     """``value`` as a finite float (and > 0 with ``positive``), or a ValueError naming it."""
     what = "a finite number > 0" if positive else "a finite number"
@@ -107,20 +172,23 @@ class Measurement:
             if tdoa.ndim != 1 or tdoa.size == 0 or not np.all(np.isfinite(tdoa)):
                 raise ParameterError("tdoa_s", f"must be a vector of finite numbers, got "
                                                f"shape {tdoa.shape}")
-            put("tdoa_s", tdoa)
-            put("range_m", _positive("range_m", self.range_m))
+            put("tdoa_s", _in_bounds("tdoa_s", tdoa))
+            put("range_m", _in_bounds("range_m", _positive("range_m", self.range_m)))
         elif self.range_m is not None:
             raise ParameterError("range_m", "given without tdoa_s (use position_body_m or "
                                             "from_fix for a position fix)")
         if self.position_body_m is not None:
-            e = _vector("position_body_m", self.position_body_m, 3)
+            e = _bounded("position_body_m", self.position_body_m, 3)
             if not np.linalg.norm(e) > 0.0:
                 raise ParameterError("position_body_m", "must be nonzero (the range must "
                                                         "be > 0)")
+            if not norm3(e) >= RANGE_MIN:  # as the law computes ρ
+                raise ParameterError("position_body_m", f"its range must be at least "
+                                                        f"{RANGE_MIN:g} m, got {norm3(e):.3g}")
             put("position_body_m", e)
-        put("velocity_water_mps", _vector("velocity_water_mps", self.velocity_water_mps, 3))
+        put("velocity_water_mps", _bounded("velocity_water_mps", self.velocity_water_mps, 3))
         put("angular_velocity_radps",
-            _vector("angular_velocity_radps", self.angular_velocity_radps, 3))
+            _bounded("angular_velocity_radps", self.angular_velocity_radps, 3))
         q = _vector("attitude_quat", self.attitude_quat, 4)
         n = np.linalg.norm(q)
         if abs(n - 1.0) > QUAT_NORM_TOLERANCE:
@@ -129,11 +197,11 @@ class Measurement:
         put("attitude_quat", q)
         for name in ("current_ned_mps", "current_rate_ned_mps2", "current_accel_ned_mps3"):
             if getattr(self, name) is not None:
-                put(name, _vector(name, getattr(self, name), 3))
+                put(name, _bounded(name, getattr(self, name), 3))
         age = _finite("fix_age_s", self.fix_age_s)
         if age < 0.0:
             raise ParameterError("fix_age_s", f"must be >= 0 s, got {age}")
-        put("fix_age_s", age)
+        put("fix_age_s", _in_bounds("fix_age_s", age))
 
     @property
     def has_fix(self):
@@ -160,8 +228,8 @@ class Measurement:
         the body frame (the lever arm, m); e = ρ_a d_a + mount (eq. 24 about the body
         origin)."""
         d_a = direction_from_bearing_elevation(bearing_rad, elevation_rad)
-        rho_a = _positive("range_m", range_m)
-        mount = _vector("mount_position_m", mount_position_m, 3)
+        rho_a = _in_bounds("range_m", _positive("range_m", range_m))
+        mount = _bounded("mount_position_m", mount_position_m, 3)
         return cls.from_fix(rho_a * d_a + mount, velocity_water_mps, angular_velocity_radps,
                             attitude_quat, current_ned_mps)
 
@@ -170,8 +238,8 @@ class Measurement:
                      angular_velocity_radps, attitude_quat, current_ned_mps=None):
         """A sample from a USBL/INS that gives the transponder's and the vehicle's (body
         origin's) positions in NED: e = Rᵀ (p_target - p_vehicle), R from the attitude."""
-        p_t = _vector("target_position_ned_m", target_position_ned_m, 3)
-        p_v = _vector("vehicle_position_ned_m", vehicle_position_ned_m, 3)
+        p_t = _bounded("target_position_ned_m", target_position_ned_m, 3)
+        p_v = _bounded("vehicle_position_ned_m", vehicle_position_ned_m, 3)
         q = _vector("attitude_quat", attitude_quat, 4)
         return cls.from_fix(quat_to_rotmat(q).T @ (p_t - p_v), velocity_water_mps,
                             angular_velocity_radps, q, current_ned_mps)
@@ -221,20 +289,21 @@ class HomingController:
             raise ParameterError("estimate_rate", f"must be 'certainty-equivalence' or "
                                                   f"'observer', got {estimate_rate!r}")
         self.estimate_rate = estimate_rate
-        self.k_obs = _positive("k_obs", k_obs)
+        self.k_obs = _in_bounds("k_obs", _positive("k_obs", k_obs))
         self.gains = gain_arrays(gains)
         self.vehicle = vehicle.arrays()
         self.usbl = array.arrays()
         self.current = current
         self._vc0 = (np.zeros(3) if current_estimate0 is None
-                     else _vector("current_estimate0", current_estimate0, 3))
+                     else _bounded("current_estimate0", current_estimate0, 3))
+        self._dt_limits = self._step_limits()
         if isinstance(free_direction, str):
             if free_direction not in ("level", "minimal-rotation"):
                 raise ParameterError("free_direction", f"must be 'level', 'minimal-rotation' "
                                                        f"or 3 numbers, got {free_direction!r}")
             self.free_direction = free_direction
         else:
-            d20 = _vector("free_direction", free_direction, 3)
+            d20 = _bounded("free_direction", free_direction, 3)
             if not np.linalg.norm(d20) > 0:
                 raise ParameterError("free_direction", "must be nonzero")
             self.free_direction = d20
@@ -248,6 +317,30 @@ class HomingController:
             self.limits = np.concatenate([[f], t])
             self._saturation = no_sensor_noise(self.limits)._replace(saturate=True)
         self.reset()
+
+    def _step_limits(self):
+        """[(name of the rate, rate 1/s, limit of rate x dt)]: the loader's sampled-loop
+        checks (checks.check_steps): the law's fastest modes k1 and the z3-z4 block of
+        Appendix E (λT < 2 at a zero-order hold), and the observer's k_obs (its RK4 step
+        over dt, |λ dt| < 2.785)."""
+        from .checks import RK4_LIMIT, ZOH_LIMIT, error_system_rates
+
+        k1, kz = error_system_rates(self.gains)
+        limits = [("k1", k1, ZOH_LIMIT), ("the K2-K3 modes (Appendix E)", kz, ZOH_LIMIT)]
+        if self.current == "observer":
+            limits.append(("k_obs", self.k_obs, RK4_LIMIT))
+        return limits
+
+    def _check_dt(self, dt):
+        """``dt`` (s) as the loader checks a control period: in its field's range, and
+        within the sampled loop's stability limits; a ValueError naming dt otherwise."""
+        dt = _in_bounds("dt", _positive("dt", dt))
+        for name, rate, limit in self._dt_limits:
+            if rate * dt > limit:
+                raise ParameterError("dt", f"{name} = {rate:.4g} 1/s times dt = {dt:g} s is "
+                                           f"{rate * dt:.3g}, beyond the sampled loop's limit "
+                                           f"{limit:g}; use dt <= {limit / rate:.3g} s")
+        return dt
 
     def reset(self):
         """Forget every sample: the next ``step`` starts as the first one did."""
@@ -369,8 +462,9 @@ class HomingController:
         """The command for this sample; then the internal state is advanced over ``dt`` (s,
         finite, > 0) as the command is held: d2 <- exp(S(ω_g) dt) d2, and the observer (25)
         by RK4, or, without a fix this sample, the prediction ê by dead reckoning, as the
-        simulator's sampled mode does. A refused sample (ValueError) changes nothing."""
-        dt = _positive("dt", dt)
+        simulator's sampled mode does. A refused sample (ValueError) changes nothing.
+        ``dt`` is checked as the loader checks a control period (``_check_dt``)."""
+        dt = self._check_dt(dt)
         cmd, omega_g, q, e, v_r, omega, v_c, fix, obs0, d2 = self._law(measurement)
         if fix and self.current == "observer":
             obs = observer_step(obs0, e, v_r, omega, self.k_obs, dt)
@@ -404,9 +498,9 @@ class CurrentObserver:
     ``Measurement``."""
 
     def __init__(self, k_obs=10.0, current_estimate0=None):
-        self.k_obs = _positive("k_obs", k_obs)
+        self.k_obs = _in_bounds("k_obs", _positive("k_obs", k_obs))
         self._vc0 = (np.zeros(3) if current_estimate0 is None
-                     else _vector("current_estimate0", current_estimate0, 3))
+                     else _bounded("current_estimate0", current_estimate0, 3))
         self.state = None
 
     def reset(self):
@@ -417,9 +511,9 @@ class CurrentObserver:
         return None if self.state is None else self.state[3:6].copy()
 
     def _checked(self, e, v_r, omega):
-        e = _vector("e", e, 3)
-        v_r = _vector("v_r", v_r, 3)
-        omega = _vector("omega", omega, 3)
+        e = _bounded("e", e, 3)
+        v_r = _bounded("v_r", v_r, 3)
+        omega = _bounded("omega", omega, 3)
         state = self.state if self.state is not None else np.concatenate([e, self._vc0])
         return state, e, v_r, omega
 
@@ -429,7 +523,13 @@ class CurrentObserver:
         return observer_derivative(state, e, v_r, omega, self.k_obs)
 
     def step(self, e, v_r, omega, dt):
-        dt = _positive("dt", dt)
+        from .checks import RK4_LIMIT
+
+        dt = _in_bounds("dt", _positive("dt", dt))
+        if self.k_obs * dt > RK4_LIMIT:  # the RK4 step of (25) over dt
+            raise ParameterError("dt", f"k_obs = {self.k_obs:g} 1/s times dt = {dt:g} s is "
+                                       f"{self.k_obs * dt:.3g}, beyond RK4's stability limit "
+                                       f"{RK4_LIMIT}; use dt <= {RK4_LIMIT / self.k_obs:.3g} s")
         state, e, v_r, omega = self._checked(e, v_r, omega)
         self.state = observer_step(state, e, v_r, omega, self.k_obs, dt)
         return self.current_body

@@ -67,15 +67,78 @@ def _vehicle_file(name, path=None):
     top-level name, description, length_m, mass_kg (informational, shown by `usbl-homing
     vehicles`), [source], [model] (the keys of [vehicle]), [actuators]."""
     if path is None:
-        return tomllib.loads(vehicle_text(name))
+        return _vehicle_tables(parse_toml(vehicle_text(name), f"vehicle preset {name!r}"),
+                               f"vehicle preset {name!r}")
     label = f"vehicle.file: {path}"
-    if not Path(path).is_file():
+    p = Path(path)
+    if p.is_dir():
+        raise ScenarioError(f"{label} is a directory, not a vehicle file (give the path of a "
+                            "TOML file, relative to the scenario file)")
+    if p.exists() and not p.is_file():
+        raise ScenarioError(f"{label} is not a regular file (a device, a pipe or a socket); "
+                            "give the path of a TOML vehicle file")
+    if not p.is_file():
         raise ScenarioError(f"vehicle.file: no such file {str(path)!r}")
+    return _vehicle_tables(parse_toml(_read_text(p, label), label), label)
+
+
+def _vehicle_tables(data, label):
+    """A vehicle file's top-level shape: its tables are tables, its texts texts."""
+    for key in VEHICLE_FILE_TABLES:
+        if key in data and not isinstance(data[key], dict):
+            raise ScenarioError(f"{label}: {key} must be a table ([{key}]), got "
+                                f"{_short_repr(data[key])}")
+    for key in ("name", "description"):
+        if key in data and not isinstance(data[key], str):
+            raise ScenarioError(f"{label}: {key} must be a string, got "
+                                f"{_short_repr(data[key])}")
+    citation = data.get("source", {}).get("citation", "")
+    if not isinstance(citation, str):
+        raise ScenarioError(f"{label}: source.citation must be a string, got "
+                            f"{_short_repr(citation)}")
+    return data
+
+
+# TOML 1.0: an integer that does not fit in 64 bits must be an error (tomllib accepts it).
+INT64 = 2 ** 63
+MAX_NESTING = 32  # tables and arrays within each other; a scenario needs 4
+
+
+def parse_toml(text, label):
+    """TOML text parsed, or a one-line ScenarioError starting with ``label``: a syntax
+    error, nesting too deep for the parser (no RecursionError), an integer beyond TOML's
+    64-bit range (named by its key)."""
     try:
-        data = tomllib.loads(_read_text(Path(path), label))
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{label}: TOML syntax error: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{label}: arrays or tables nested too deeply to read (at most "
+                            f"{MAX_NESTING} levels; a scenario needs 4)") from None
+    check_tree(data, label)
     return data
+
+
+def check_tree(data, label=""):
+    """Walk parsed TOML (or a dict given in Python) without recursion: at most MAX_NESTING
+    levels, and every integer within 64 bits, each refused naming its key."""
+    stack = [(data, "", 0)]
+    where_file = f" (in {label})" if label else ""
+    while stack:
+        node, where, depth = stack.pop()
+        if depth > MAX_NESTING:
+            raise ScenarioError(f"{where}: nested more than {MAX_NESTING} levels deep (a "
+                                f"scenario needs 4){where_file}")
+        if isinstance(node, dict):
+            stack.extend((v, f"{where}.{k}" if where else str(k), depth + 1)
+                         for k, v in node.items())
+        elif isinstance(node, (list, tuple)):
+            stack.extend((v, f"{where}[{i}]", depth + 1) for i, v in enumerate(node))
+        elif isinstance(node, int) and not isinstance(node, bool) and not (
+                -INT64 <= node < INT64):
+            raise ScenarioError(f"{where}: an integer of {len(str(abs(node)))} digits, beyond "
+                                "TOML's 64-bit integer range (|n| < 2^63) and every allowed "
+                                f"value; write the number you mean{where_file}")
 
 
 # ---------------------------------------------------------------- the field table
@@ -379,15 +442,16 @@ class _Section:
         if f.kind == "choice":
             if not isinstance(val, str) or val not in f.choices:
                 raise ScenarioError(f"{f.key}: must be one of "
-                                    f"{', '.join(repr(a) for a in f.choices)}, got {val!r}")
+                                    f"{', '.join(repr(a) for a in f.choices)}, got "
+                                    f"{_short_repr(val)}")
             return val
         if f.kind == "bool":
             if not isinstance(val, bool):
-                raise ScenarioError(f"{f.key}: must be true or false, got {val!r}")
+                raise ScenarioError(f"{f.key}: must be true or false, got {_short_repr(val)}")
             return val
         if f.kind == "text":
             if not isinstance(val, str):
-                raise ScenarioError(f"{f.key}: must be a string, got {val!r}")
+                raise ScenarioError(f"{f.key}: must be a string, got {_short_repr(val)}")
             return val
         raise AssertionError(f"{f.key} is read by its own code")
 
@@ -395,10 +459,17 @@ class _Section:
     def _number(f, val):
         if isinstance(val, bool) or not isinstance(val, (int, float)):
             raise ScenarioError(f"{f.key}: must be a number{f' ({f.unit})' if f.unit else ''}, "
-                                f"got {val!r}")
-        x = float(val)
+                                f"got {_short_repr(val)}")
+        try:
+            x = float(val)
+        except OverflowError:  # an int beyond float range: beyond every field's range
+            x = float("inf") if val > 0 else float("-inf")
+            if f.allow_inf:
+                raise ScenarioError(f"{f.key}: must be {_range_text(f)} (or inf), got an "
+                                    f"integer of {len(str(abs(val)))} digits") from None
         if f.kind == "integer" and not (np.isfinite(x) and x.is_integer()):
-            raise ScenarioError(f"{f.key}: must be a whole number, got {val!r}")
+            raise ScenarioError(f"{f.key}: must be a whole number{_range_hint(f)}, got "
+                                f"{_short_repr(val)}")
         return _check_range(f, x, val)
 
     @staticmethod
@@ -409,7 +480,10 @@ class _Section:
         try:
             bad = _has_bool(val) or isinstance(val, (str, bytes))
             arr = None if bad else np.array(val, dtype=float)
-        except (TypeError, ValueError, OverflowError):
+        except OverflowError:  # an int beyond float range
+            raise ScenarioError(f"{f.key}: each value must be {_range_text(f)}, got "
+                                f"{_short_repr(val)}") from None
+        except (TypeError, ValueError):
             arr = None
         if arr is None or arr.shape not in shapes:
             raise ScenarioError(f"{f.key}: must be {what}, got {_short_repr(val)}")
@@ -431,13 +505,30 @@ def _short_repr(val):
     return text if len(text) <= 80 else text[:77] + "..."
 
 
+# Nonzero magnitudes below this are refused: the model's products of two or three such
+# numbers leave float64 (underflow), and no field means anything at that scale.
+TINY = 1e-100
+
+
+def _range_hint(f):
+    text = _range_text(f)
+    return f" {text}" if text else ""
+
+
 def _check_range(f, x, shown):
     """x against its Field's finiteness and range; ``shown`` is what the user wrote."""
     where = f"{f.key}: " + ("each value " if f.kind in ("vector", "matrix3") else "")
     unit = f" {f.unit}" if f.unit and f.kind in ("number", "integer") else ""
     if np.isnan(x) or (np.isinf(x) and not (f.allow_inf and x > 0)):
+        if np.isinf(x) and (f.low is not None or f.high is not None):
+            raise ScenarioError(f"{where}must be {_range_text(f)}{unit}"
+                                f"{' (or inf)' if f.allow_inf else ''}, got "
+                                f"{_short_repr(shown)}")
         raise ScenarioError(f"{where}must be finite{' (or inf)' if f.allow_inf else ''}, "
                             f"got {_short_repr(shown)}")
+    if x != 0.0 and abs(x) < TINY:
+        raise ScenarioError(f"{where}must be 0 or at least {TINY:g} in magnitude (smaller "
+                            f"numbers underflow in the model's products), got {_short_repr(shown)}")
     if np.isinf(x):
         return x
     if f.low is not None and (x <= f.low if f.low_open else x < f.low) or (
@@ -748,21 +839,56 @@ POLAR_START = ("start_range_m", "start_bearing_deg", "start_elevation_deg")
 RANDOM_BOUND = 1e7  # |every drawn parameter| (m, deg, m/s)
 
 
+# The scenario field each draw replaces (its range bounds the draw's support).
+RANDOM_FIELDS = {"initial_position_ned_m": "initial.position_ned_m",
+                 "initial_euler_deg": "initial.euler_deg",
+                 "initial_velocity_body_mps": "initial.velocity_body_mps",
+                 "initial_angular_velocity_body_radps": "initial.angular_velocity_body_radps",
+                 "target_position_ned_m": "target.position_ned_m"}
+NORMAL_REACH = 6.0  # a normal draw's support is taken as mean ± 6 std (P(beyond) = 2e-9)
+
+
 @dataclass(frozen=True, eq=False)
 class Distribution:
-    """``uniform`` on [low, high] or ``normal`` (mean, std), elementwise."""
+    """``uniform`` on [low, high] or ``normal`` (mean, std), elementwise. ``field``: the
+    scenario field the draw replaces; a value outside its range (a normal's tail beyond
+    NORMAL_REACH std) is refused when drawn, naming it (the run is then ``invalid``)."""
 
     kind: str
     a: np.ndarray
     b: np.ndarray
+    field: str = None
+
+    def support(self):
+        if self.kind == "uniform":
+            return self.a, self.b
+        return self.a - NORMAL_REACH * self.b, self.a + NORMAL_REACH * self.b
 
     def draw(self, rng):
         if self.kind == "uniform":
-            return rng.uniform(self.a, self.b)
-        return rng.normal(self.a, self.b)
+            x = rng.uniform(self.a, self.b)
+        else:
+            x = rng.normal(self.a, self.b)
+        if self.field is not None:
+            for v in np.atleast_1d(x):
+                _check_range(FIELD[self.field], float(v), float(v))
+        return x
 
 
-def _read_random(sec, Vd, current):
+def _support_check(key, dist, field_key):
+    """Refuse a draw whose support leaves the range of the field it replaces."""
+    f = FIELD[field_key]
+    lo, hi = dist.support()
+    if (f.low is not None and np.any(lo < f.low)) or (f.high is not None and np.any(hi > f.high)):
+        reach = "" if dist.kind == "uniform" else f" (mean ± {NORMAL_REACH:g} std)"
+        lo_t = np.round(np.atleast_1d(lo), 6).tolist()
+        hi_t = np.round(np.atleast_1d(hi), 6).tolist()
+        raise ScenarioError(f"random.{key}: the draws reach {lo_t} to {hi_t}{reach}, outside "
+                            f"{field_key}'s range ({_range_text(f)}{' ' + f.unit if f.unit else ''}"
+                            "); narrow the distribution")
+
+
+def _read_random(sec, Vd, current, target_ned):
     out = {}
     for key in list(sec.data):
         if key not in RANDOM_KEYS:
@@ -792,12 +918,24 @@ def _read_random(sec, Vd, current):
             raise ScenarioError(f"{field}: uniform needs low <= high, got {val!r}")
         if kind == "normal" and np.any(b < 0):
             raise ScenarioError(f"{field}: normal needs std >= 0, got {val!r}")
-        out[key] = Distribution(kind, a, b)
+        out[key] = Distribution(kind, a, b, RANDOM_FIELDS.get(key))
+        if key in RANDOM_FIELDS:
+            _support_check(key, out[key], RANDOM_FIELDS[key])
     if "start_range_m" in out:
         dist = out["start_range_m"]
         if dist.kind != "uniform" or dist.a <= 0:
             raise ScenarioError("random.start_range_m: must be uniform on [low, high] with "
                                 "low > 0 m")
+        # initial = target + r u (|u| = 1) stays inside initial.position_ned_m's box
+        f = FIELD["initial.position_ned_m"]
+        target = out.get("target_position_ned_m")
+        reach = (np.max(np.abs(np.concatenate(target.support()))) if target is not None
+                 else float(np.max(np.abs(target_ned))))
+        if reach + float(dist.b) > f.high:
+            raise ScenarioError(f"random.start_range_m: a start {float(dist.b):g} m from a "
+                                f"target up to {reach:g} m from the origin can leave "
+                                f"initial.position_ned_m's range ({_range_text(f)} m); use "
+                                f"high <= {f.high - reach:g} m")
     if "initial_position_ned_m" in out and any(k in out for k in POLAR_START):
         raise ScenarioError("random.start_range_m: give either random.initial_position_ned_m "
                             "or the polar start (start_range_m, start_bearing_deg, "
@@ -882,6 +1020,9 @@ def _read_vehicle(sec, base_dir):
         raise ScenarioError("vehicle.file: give either vehicle.preset or vehicle.file, not both")
     if vfile is not None and not isinstance(vfile, str):
         raise ScenarioError(f"vehicle.file: must be a path (a string), got {_short_repr(vfile)}")
+    if vfile is not None and not vfile.strip():
+        raise ScenarioError(f"vehicle.file: empty ({vfile!r}); give the path of a vehicle file "
+                            "(relative to the scenario file), or vehicle.preset")
     if preset is not None or vfile is not None:
         if preset is not None and not isinstance(preset, str):
             raise ScenarioError(f"vehicle.preset: must be one of {', '.join(vehicle_presets())}, "
@@ -997,6 +1138,7 @@ def load_scenario(source, name=None):
     ``vehicle.file`` is then relative to the working directory)."""
     base_dir = "."
     if isinstance(source, dict):
+        check_tree(source)
         data = source
     else:
         text = None
@@ -1011,16 +1153,35 @@ def load_scenario(source, name=None):
             text = _read_text(path, str(source))
             name = name or path.stem
             base_dir = path.parent
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"{source}: TOML syntax error: {exc}") from None
+        data = parse_toml(text, str(source))
     with np.errstate(all="raise"):  # no NumPy RuntimeWarning reaches the user
         try:
             return _build(data, name, base_dir)
         except FloatingPointError as exc:
             raise ScenarioError(f"a value is out of the range the model can compute with "
-                                f"({exc}); check the magnitudes of the numbers given") from None
+                                f"({exc}){_extreme_values(data)}; check the magnitudes of the "
+                                "numbers given") from None
+
+
+def _extreme_values(data):
+    """The text naming the given numbers of the smallest and the largest nonzero magnitude
+    (the likely cause of an overflow or underflow), or ''."""
+    found = []
+    stack = [(data, "")]
+    while stack:
+        node, where = stack.pop()
+        if isinstance(node, dict):
+            stack.extend((v, f"{where}.{k}" if where else str(k)) for k, v in node.items())
+        elif isinstance(node, list):
+            stack.extend((v, where) for v in node)
+        elif isinstance(node, (int, float)) and not isinstance(node, bool) and node != 0 \
+                and np.isfinite(node):
+            found.append((abs(float(node)), where, node))
+    if not found:
+        return ""
+    small, big = min(found), max(found)
+    return f": the smallest magnitude given is {small[1]} = {small[2]:g}, the largest " \
+           f"{big[1]} = {big[2]:g}"
 
 
 def _check_modes(data, mode, dt):
@@ -1121,7 +1282,7 @@ def _build(data, default_name, base_dir="."):
     obs.finish()
 
     rnd = top.sub("random")
-    random_spec = _read_random(rnd, Vd, current)
+    random_spec = _read_random(rnd, Vd, current, target)
     drawn_current = any(k in random_spec for k in ("current_speed_mps", "current_direction_deg"))
     with_current = (speed_c > 0.0 or current.model != "constant" or current_mode != "none"
                     or drawn_current)
@@ -1141,7 +1302,18 @@ def _build(data, default_name, base_dir="."):
     allow_inside = sim.get("allow_inside_r_min")
     stop_confirmations = sim.get("stop_confirmations")
     sim.finish()
-    baseline = read_baseline(top, law, mode, vehicle, Vd, control_period, ScenarioError)
+    try:
+        baseline = read_baseline(top, law, mode, vehicle, Vd, control_period, ScenarioError)
+    except FloatingPointError:  # the baselines' gain rule divides by the yaw damping N_r
+        lin = vehicle.linear_damping
+        what = ("N_r = 0 (yaw)" if lin[5] == 0.0 else
+                f"[K_p, M_q, N_r] = {lin[3:6].tolist()}")
+        if law != "batista2009" or data.get("baseline"):
+            raise ScenarioError(
+                f"vehicle.linear_damping: {what} leaves the baseline laws' gain rule undefined "
+                "(its heading bandwidth is N_r / J_zz, docs/comparison.md); give N_r > 0") \
+                from None
+        baseline = None  # the paper's law does not use the baselines' gains
     realism = _read_realism(top, control_period)
     if realism.saturation and not (np.isfinite(vehicle.max_force_N)
                                    and np.all(np.isfinite(vehicle.max_torque_Nm))):
@@ -1170,4 +1342,36 @@ def _build(data, default_name, base_dir="."):
     from .checks import check_scenario  # the load-time checks of the whole scenario
 
     check_scenario(sc)
+    _check_perturbed_plant(sc)
     return sc
+
+
+def _check_perturbed_plant(sc):
+    """The step check (checks.check_steps) on the plant the runs fly: the vehicle times the
+    fixed uncertainty factors, or, for a drawn fraction f, its fastest corner (M and J times
+    1 - f, the damping times 1 + f)."""
+    from .checks import check_steps
+
+    r = sc.realism
+    if r.fixed_factors:
+        f = r.fixed_factors
+        field = "uncertainty.mass_factors (with the other factors)"
+        factors = (f["mass_factors"], f["inertia_factors"], f["linear_damping_factors"],
+                   f["quadratic_damping_factors"])
+    elif r.uncertainty > 0:
+        u = r.uncertainty
+        field = f"uncertainty.fraction = {u:g} (M and J times {1 - u:g}, damping times {1 + u:g})"
+        factors = ([1 - u] * 3, [1 - u] * 3, [1 + u] * 6, [1 + u] * 6)
+    else:
+        return
+    try:
+        plant = sc.vehicle.perturbed(*factors)
+    except ParameterError as exc:
+        raise ScenarioError(f"{field}: the perturbed vehicle is not valid: {exc}") from None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the nominal plant's warnings are already given
+        try:
+            check_steps(dataclasses.replace(sc, vehicle=plant))
+        except ScenarioError as exc:
+            raise ScenarioError(f"{field}: the perturbed plant is too fast for the step: "
+                                f"{exc}") from None
