@@ -91,7 +91,7 @@ def check_geometry(sc):
                                                "start_range_m"))
     if not drawn_start:
         check_start(sc, start)
-    s = np.linalg.svd(sc.array.H_R, compute_uv=False)
+    s = sc.array.singular_values  # of H_R
     cond = s[0] / s[-1]
     if cond > 100.0:
         from .sensors import direction_covariance

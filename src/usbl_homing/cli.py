@@ -1,6 +1,7 @@
 """Command-line entry point: ``usbl-homing scenarios | show NAME | run NAME|FILE``."""
 
 import argparse
+import re
 import sys
 
 from .interop import commands as _interop
@@ -8,8 +9,20 @@ from .scenario import (ScenarioError, load_scenario, preset_text, scenario_prese
                        vehicle_presets, vehicle_text)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (``usbl-homing: error: ...``, exit 2), not the
+    usage block; a value the user typed is echoed to at most 80 characters."""
+
+    def error(self, message):
+        message = re.sub(r"'([^']{80})[^']+'", r"'\1...'", " ".join(message.split()))
+        sub = self.prog.split(" ", 1)[1] if " " in self.prog else ""
+        where = f"{sub}: " if sub else ""
+        hint = f"usbl-homing {sub} --help" if sub else "usbl-homing --help"
+        self.exit(2, f"usbl-homing: error: {where}{message} (see {hint})\n")
+
+
 def _parser():
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="usbl-homing",
         description="Sensor-based USBL homing of an underactuated AUV (Batista, Silvestre and "
                     "Oliveira, IEEE T-RO 2009).")

@@ -16,13 +16,60 @@ from gymnasium import spaces
 from .controller import HomingController, Measurement
 from .rotations import rotmat_to_quat
 from .runner import draw_random, initial_state, loop_config, plant_vehicle
-from .scenario import Scenario, load_scenario
+from .checks import check_steps
+from .scenario import FIELD, Scenario, ScenarioError, check_control_period, load_scenario
 from .sensors import M_RECEIVED, N_LINK, N_METRICS, onboard_measurements
 from .simulation import current_derivatives, current_step_mean, deliver, ping, rk4_plant_inplace
 from .vehicle import N_PLANT
 
 ENV_ID = "usbl-homing/Homing-v0"
 STATUSES = ("arrived", "stopped-short", "diverged", "timeout")
+
+
+# The fix's default bound: the farthest a legal start is from a legal target (both in the
+# loader's box of initial.position_ned_m and target.position_ned_m), m.
+MAX_RANGE_M = float(np.sqrt(3.0) * (FIELD["target.position_ned_m"].high
+                                    - FIELD["initial.position_ned_m"].low))
+START_KEYS = ("initial_position_ned_m", "target_position_ned_m", "start_range_m")
+
+
+def _nonnegative(name, value):
+    """An argument that must be a finite number >= 0: a ValueError naming it otherwise."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name}: must be a finite number >= 0, got {value!r:.80}")
+    if not (np.isfinite(value) and value >= 0):
+        raise ValueError(f"{name}: must be a finite number >= 0, got {value}")
+    return float(value)
+
+
+def _with_control_period(sc, control_period_s):
+    """``sc`` in sampled mode at ``control_period_s``, through the loader's checks of a
+    control period: its field's range, a whole multiple of dt (and the ping period a whole
+    multiple of it), and the sampled loop's stability limits (checks.check_steps)."""
+    period = check_control_period(control_period_s, sc.dt, "control_period_s")
+    ping = sc.realism.ping_period
+    if ping is not None:
+        ratio = ping / period
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise ScenarioError(f"control_period_s: the scenario's usbl.ping_period_s = "
+                                f"{ping:g} s must be a whole multiple of it, got {period:g} s")
+    sc = dataclasses.replace(sc, mode="sampled", control_period=period)
+    try:
+        check_steps(sc)
+    except ScenarioError as exc:
+        raise ScenarioError(f"control_period_s: {str(exc).split(': ', 1)[1]}") from None
+    return sc
+
+
+def _check_start_range(sc, max_range, drawn=False):
+    """The start's range within the fix's bound, so the first fix is an observation."""
+    start = float(np.linalg.norm(np.asarray(sc.target_ned) - np.asarray(sc.position0_ned)))
+    if start > max_range:
+        what = "the drawn start" if drawn else "the scenario's start"
+        raise ValueError(f"max_range_m: {what} is {start:.6g} m from the target, beyond "
+                         f"max_range_m = {max_range:g} m (the first fix would leave the "
+                         f"observation space); give max_range_m >= {start:.6g} or leave it "
+                         "out")
 
 
 class HomingEnv(gymnasium.Env):
@@ -35,7 +82,9 @@ class HomingEnv(gymnasium.Env):
 
     Observation (a Dict, float64, body frame FRD, SI units):
       - ``usbl_fix_m`` (3,), in [-max_range_m, max_range_m]: the USBL fix e of eq. (24)
-        about the body origin, when one arrived this period; zeros otherwise;
+        about the body origin, when one arrived this period; zeros otherwise (default
+        max_range_m: MAX_RANGE_M = 3.46e7 m, the farthest a legal start is from a legal
+        target; a start beyond a given max_range_m is refused, at construction or reset);
       - ``usbl_fix_fresh``: Discrete(2), 1 when ``usbl_fix_m`` is a fix of this period;
       - ``usbl_fix_age_s`` (1,), in [0, t_max]: how long ago it was taken (acoustic latency);
       - ``velocity_water_mps`` (3,), in [-20, 20]: DVL water-track velocity v_r;
@@ -63,18 +112,14 @@ class HomingEnv(gymnasium.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, scenario="monte-carlo", control_period_s=None, max_range_m=1e4,
+    def __init__(self, scenario="monte-carlo", control_period_s=None, max_range_m=None,
                  w_progress=1.0, w_effort=0.01, w_arrival=100.0):
+        for name, w in (("w_progress", w_progress), ("w_effort", w_effort),
+                        ("w_arrival", w_arrival)):
+            _nonnegative(name, w)
         sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         if control_period_s is not None:
-            period = float(control_period_s)
-            if not (np.isfinite(period) and period > 0):
-                raise ValueError(f"control_period_s: must be > 0 s, got {control_period_s}")
-            steps = period / sc.dt
-            if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
-                raise ValueError(f"control_period_s: must be a whole multiple of "
-                                 f"simulation.dt_s = {sc.dt:g} s, got {period:g}")
-            sc = dataclasses.replace(sc, mode="sampled", control_period=period)
+            sc = _with_control_period(sc, control_period_s)
         elif sc.mode != "sampled":
             raise ValueError("scenario: simulation.mode must be 'sampled' (the env steps one "
                              "control period at a time), or give control_period_s")
@@ -85,16 +130,19 @@ class HomingEnv(gymnasium.Env):
         if not np.all(np.isfinite(limits)):
             raise ValueError("scenario: the vehicle needs finite max_force_N and "
                              "max_torque_Nm (the action is scaled to them)")
-        for name, w in (("w_progress", w_progress), ("w_effort", w_effort),
-                        ("w_arrival", w_arrival), ("max_range_m", max_range_m)):
-            if not (np.isfinite(w) and w >= 0):
-                raise ValueError(f"{name}: must be a finite number >= 0, got {w}")
+        if max_range_m is None:
+            max_range_m = MAX_RANGE_M
+        elif not _nonnegative("max_range_m", max_range_m) > 0:
+            raise ValueError(f"max_range_m: must be > 0 m (the fix's bound), got {max_range_m}")
+        self.max_range = float(max_range_m)
+        if not any(k in sc.random for k in START_KEYS):
+            _check_start_range(sc, self.max_range)
         self.scenario = sc
         self.max_tau = limits.astype(float)
         self.period = sc.control_steps * sc.dt
         self.weights = (float(w_progress), float(w_effort), float(w_arrival))
         box = lambda lim, n: spaces.Box(-lim, lim, (n,), np.float64)  # noqa: E731
-        obs = {"usbl_fix_m": box(float(max_range_m), 3),
+        obs = {"usbl_fix_m": box(self.max_range, 3),
                "usbl_fix_fresh": spaces.Discrete(2),
                "usbl_fix_age_s": spaces.Box(0.0, float(sc.t_max), (1,), np.float64),
                "velocity_water_mps": box(20.0, 3),
@@ -115,6 +163,8 @@ class HomingEnv(gymnasium.Env):
             seed = int(self.np_random.integers(0, 2 ** 63 - 1))
         rng = np.random.default_rng(np.random.SeedSequence(seed))
         sc, drawn = draw_random(self.scenario, rng)  # the order of runner.simulate
+        if drawn:
+            _check_start_range(sc, self.max_range, drawn=True)
         table = sc.current.table(sc.t_max, rng)
         cfg = loop_config(sc, current_table=table, vehicle=plant_vehicle(sc, rng))
         self.sc, self.cfg, self.rng = sc, cfg, rng
@@ -129,6 +179,7 @@ class HomingEnv(gymnasium.Env):
         self.status = None
         self.inside = 0  # consecutive fresh fixes inside the stop radius
         self.seed_used, self.drawn = seed, drawn
+        self._episode = seed
         self._link_events()
         obs = self._observe()
         self.range_true = self._true_range()
@@ -181,10 +232,15 @@ class HomingEnv(gymnasium.Env):
                 "drawn": {k: np.array(v) for k, v in self.drawn.items()}}
 
     def step(self, action):
-        a = np.asarray(action, dtype=float)
+        if self._episode is None:
+            raise RuntimeError("HomingEnv.step: call reset() first (it starts an episode)")
+        try:
+            a = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            a = np.full(1, np.nan)
         if a.shape != (4,) or not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0):
             raise ValueError(f"action: must be 4 finite numbers in [-1, 1], got "
-                             f"{np.asarray(action).tolist()}")
+                             f"{action!r:.80}")
         c = self.cfg
         self.tau = a * self.max_tau
         for _ in range(c.control_steps):  # zero-order hold over the control period

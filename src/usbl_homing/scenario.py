@@ -1118,19 +1118,26 @@ def _read_array(sec):
         raise ScenarioError(str(exc)) from None
 
 
+MAX_TEXT_BYTES = 50_000_000  # a scenario, vehicle or topics file
+
+
 def _read_text(path, label):
-    """A scenario file's text: UTF-8 TOML, or a one-line error."""
+    """A text file's contents (a scenario, a vehicle file, a topics map): UTF-8, at most
+    MAX_TEXT_BYTES (no more is read, so a huge or endless file is no MemoryError), or a
+    one-line ScenarioError starting with ``label``."""
     try:
-        raw = path.read_bytes()
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_TEXT_BYTES + 1)
     except OSError as exc:
         raise ScenarioError(f"{label}: cannot read the file ({exc.strerror})") from None
-    if len(raw) > 50_000_000:
-        raise ScenarioError(f"{label}: {len(raw)} bytes is too large for a scenario file")
+    if len(raw) > MAX_TEXT_BYTES:
+        raise ScenarioError(f"{label}: more than {MAX_TEXT_BYTES} bytes, too large for a "
+                            "text file of settings")
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ScenarioError(f"{label}: not a UTF-8 text file (byte {exc.start}); scenario "
-                            "files are TOML in UTF-8") from None
+        raise ScenarioError(f"{label}: not a UTF-8 text file (byte {exc.start}); these files "
+                            "are TOML (or YAML) in UTF-8") from None
 
 
 def load_scenario(source, name=None):
@@ -1182,6 +1189,18 @@ def _extreme_values(data):
     small, big = min(found), max(found)
     return f": the smallest magnitude given is {small[1]} = {small[2]:g}, the largest " \
            f"{big[1]} = {big[2]:g}"
+
+
+def check_control_period(period, dt, name="simulation.control_period_s"):
+    """A control period as the loader reads one: a number in its field's range and a whole
+    multiple (>= 1) of dt; returned as a float, or a ScenarioError starting with ``name``."""
+    f = dataclasses.replace(FIELD["simulation.control_period_s"], key=name)
+    period = _Section._number(f, period)
+    ratio = period / dt
+    if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+        raise ScenarioError(f"{name}: must be a whole multiple (>= 1) of simulation.dt_s = "
+                            f"{dt:g} s, got {period:g} s")
+    return period
 
 
 def _check_modes(data, mode, dt):
@@ -1242,10 +1261,7 @@ def _build(data, default_name, base_dir="."):
     ini.finish()
 
     control_period = sim.get("control_period_s") if sim.has("control_period_s") else dt
-    ratio = control_period / dt
-    if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
-        raise ScenarioError(f"simulation.control_period_s: must be a whole multiple (>= 1) of "
-                            f"simulation.dt_s = {dt:g} s, got {control_period:g} s")
+    check_control_period(control_period, dt)
     t_max = sim.get("t_max_s")
     log_every = sim.get("log_every")
 

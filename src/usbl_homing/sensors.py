@@ -56,12 +56,8 @@ def direction_covariance(array, toa_sigma):
     """Covariance (3x3) of G Δ, the unnormalised direction of eq. (4), when each receiver's
     time of arrival has independent noise ``toa_sigma`` (s): σ² G B Bᵀ Gᵀ, with B the
     pair-receiver incidence matrix (each TDOA is t_i - t_j)."""
-    i, j = array.pairs
-    B = np.zeros((i.size, array.n_receivers))
-    B[np.arange(i.size), i] = 1.0
-    B[np.arange(i.size), j] = -1.0
-    G = array.direction_matrix
-    return toa_sigma ** 2 * (G @ B @ B.T @ G.T)
+    GB = array.times_map  # G B without forming B (N(N-1)/2 x N)
+    return toa_sigma ** 2 * (GB @ GB.T)
 
 
 @njit

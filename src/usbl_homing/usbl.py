@@ -12,6 +12,7 @@ that centre. Two measurement models:
 
 from collections import namedtuple
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -103,7 +104,7 @@ class ReceiverArray:
                                  f"must be one of {sorted(MEASUREMENT_MODELS)}, "
                                  f"got {self.measurement_model!r}")
         # H_Q must be nonsingular: >= 4 receivers not all in one plane (Section III).
-        s = np.linalg.svd(self.H_R, compute_uv=False)
+        s = self.singular_values
         if s[-1] <= 1e-9 * s[0]:
             raise ParameterError(
                 "array.receivers_m",
@@ -119,18 +120,39 @@ class ReceiverArray:
     def pairs(self):
         return receiver_pairs(self.n_receivers)
 
-    @property
+    # Set-up is O(N²) in memory at most (H_R, G: one row or column per pair), never
+    # O(N³): the N(N-1)/2 x N incidence matrix B of Δ = B t is never formed. Each product
+    # is computed once (cached_property writes the instance's __dict__, frozen or not).
+    @cached_property
     def H_R(self):
         """H_R = [r_x, r_y, r_z], one row r_i - r_j per pair (Section III)."""
         i, j = self.pairs
         return self.receivers_m[i] - self.receivers_m[j]
 
-    @property
+    @cached_property
+    def singular_values(self):
+        """The singular values of H_R: √N times those of the centred receivers C = r - r̄,
+        since H_Rᵀ H_R = Σ_{i<j} (r_i - r_j)(r_i - r_j)ᵀ = N Cᵀ C (an N x 3 SVD, not
+        N(N-1)/2 x 3)."""
+        C = self.receivers_m - self.receivers_m.mean(axis=0)
+        return np.sqrt(self.n_receivers) * np.linalg.svd(C, compute_uv=False)
+
+    @cached_property
     def direction_matrix(self):
         """G = -H_Q⁻¹ H_Rᵀ, so that d = G Δ (eq. 4); computed once."""
         H = self.H_R
         H_Q = H.T @ H / self.sound_speed_mps
         return -np.linalg.solve(H_Q, H.T)
+
+    @cached_property
+    def times_map(self):
+        """G B (3 x N), with B the pair-receiver incidence (Δ = B t): column k is the sum of
+        G's columns of the pairs (k, j) minus those of the pairs (i, k), O(N²) sums."""
+        i, j = self.pairs
+        G = self.direction_matrix
+        n = self.n_receivers
+        return np.ascontiguousarray(np.stack([np.bincount(i, G[r], n) - np.bincount(j, G[r], n)
+                                              for r in range(3)]))
 
     @property
     def radius_m(self):
@@ -147,7 +169,7 @@ class ReceiverArray:
         """
         a = self.radius_m
         M = self.H_R.shape[0]
-        smin = np.linalg.svd(self.H_R, compute_uv=False)[-1]
+        smin = self.singular_values[-1]
         rho = np.asarray(rho, dtype=float)
         with np.errstate(divide="ignore"):
             bound = np.where(rho > a, 2.0 * np.sqrt(M) * a * a / (2.0 * (rho - a)) / smin, np.inf)
@@ -156,10 +178,7 @@ class ReceiverArray:
     def arrays(self):
         i, j = self.pairs
         G = np.ascontiguousarray(self.direction_matrix)
-        B = np.zeros((i.size, self.n_receivers))  # Δ = B t: TDOA from times of arrival
-        B[np.arange(i.size), i] = 1.0
-        B[np.arange(i.size), j] = -1.0
-        GB = np.ascontiguousarray(G @ B)
+        GB = self.times_map  # Δ = B t: TDOA from times of arrival
         return UsblArrays(
             receivers=self.receivers_m.copy(), pair_i=i, pair_j=j, H_R=self.H_R,
             G=G, GB=GB, plane_wave_map=GB @ (-self.receivers_m / self.sound_speed_mps),

@@ -9,14 +9,13 @@ is invented); the controller restarts (``reset``) at the next instant with a fre
 """
 
 import json
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from ..controller import HomingController, Measurement
 from ..rotations import quat_to_rotmat
-from ..scenario import ScenarioError
+from ..scenario import ScenarioError, _read_text, parse_toml
 from .rosbag import (BODY_FRD, ERROR_LABELS, WORLD_NED, _Messages, read_messages, stamp_ns,
                      typestore)
 
@@ -43,6 +42,11 @@ EXTRACT = {
     "recorded_command": {WRENCH: lambda m: [m.wrench.force.x] + _xyz(m.wrench.torque)},
 }
 REQUIRED = ("fix", "dvl", "imu")
+SIZES = {"fix": 3, "dvl": 3, "imu": 7, "current": 3, "recorded_command": 4}
+FIX_ANGLES = "bearing_rad, elevation_rad, range_m; or x, y, z"
+MAX_AGE_S = 1e7  # s: simulation.t_max_s's bound
+TIME_SLACK_S = 60.0  # s: how far outside the common span a sample may lie, at least
+MAX_INSTANTS = 1_000_000  # control instants per replay (one row each, kept in memory)
 DEFAULT_MAX_AGE_S = {"fix": 10.0, "dvl": 1.0, "imu": 1.0, "current": 60.0,
                      "recorded_command": 1.0}
 KEYS = ("topic", "type", "max_age_s", "frame")
@@ -54,12 +58,9 @@ def read_topics(path):
     "array" (about the array's acoustic centre: the scenario's mount is added). Tables:
     fix, dvl, imu (required), current (NED; needed when the scenario's law is told the
     current), recorded_command (copied beside the law's)."""
-    try:
-        data = tomllib.loads(Path(path).read_text())
-    except OSError as exc:
-        raise ScenarioError(f"--topics: cannot read {path}: {exc.strerror}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"--topics: {path}: not valid TOML: {exc}") from None
+    if not Path(path).is_file():
+        raise ScenarioError(f"--topics: {path} is not a file")
+    data = parse_toml(_read_text(Path(path), f"--topics: {path}"), f"--topics: {path}")
     out = {}
     for name, table in data.items():
         if name not in EXTRACT:
@@ -77,8 +78,9 @@ def read_topics(path):
                                 f"{kind!r}")
         age = table.get("max_age_s", DEFAULT_MAX_AGE_S[name])
         if isinstance(age, bool) or not isinstance(age, (int, float)) or not (
-                np.isfinite(age) and age > 0):
-            raise ScenarioError(f"{name}.max_age_s: must be a number > 0 (s), got {age!r}")
+                np.isfinite(age) and 0 < age <= MAX_AGE_S):
+            raise ScenarioError(f"{name}.max_age_s: must be a number > 0 and <= {MAX_AGE_S:g} "
+                                f"(s), got {age!r:.80}")
         frame = table.get("frame", "body")
         if frame not in ("body", "array"):
             raise ScenarioError(f"fix.frame: must be 'body' or 'array', got {frame!r}")
@@ -102,6 +104,12 @@ class _Stream:
         # bag's receive time
         rows = sorted((stamp_ns(m) if hasattr(m, "header") else ns, get(m))
                       for ns, m in records)
+        for t, v in rows:
+            if len(v) != SIZES[name]:
+                raise ScenarioError(
+                    f"{name}.topic: the {spec['type']} message on {spec['topic']} at t = "
+                    f"{t * 1e-9:.9g} s has {len(v)} elements; it needs {SIZES[name]} "
+                    f"({FIX_ANGLES if name == 'fix' else 'x, y, z'})")
         self.name = name
         self.stamps = np.array([r[0] for r in rows], dtype=np.int64)
         self.values = np.array([r[1] for r in rows], dtype=float).reshape(len(rows), -1)
@@ -110,6 +118,48 @@ class _Stream:
     def latest(self, ns):
         """Index of the newest sample stamped at or before ``ns`` (-1: none yet)."""
         return int(np.searchsorted(self.stamps, ns, side="right")) - 1
+
+
+def _span_text(streams, topics):
+    return "; ".join(f"{name} {topics[name]['topic']} {st.stamps[0] * 1e-9:.6f} to "
+                     f"{st.stamps[-1] * 1e-9:.6f} s" for name, st in streams.items()
+                     if st.stamps.size)
+
+
+def check_time_base(streams, topics, period_ns):
+    """The replay's window [start, end] (ns): from the first to the last sample of the
+    required inputs, after checking that every input's stamps share one time base. Refused,
+    naming the topics and their spans, before any stepping: inputs whose spans do not
+    overlap (a header stamp 0 beside epoch time, two clocks), a sample farther outside the
+    common span than that span's length (at least TIME_SLACK_S: one stamp far off), and a
+    window of more than MAX_INSTANTS control instants."""
+    present = {n: st for n, st in streams.items() if st.stamps.size}
+    lo = max(int(st.stamps[0]) for st in present.values())
+    hi = min(int(st.stamps[-1]) for st in present.values())
+    spans = _span_text(present, topics)
+    if lo > hi:
+        raise ScenarioError(f"replay: the inputs' time stamps do not overlap ({spans}): they "
+                            "are not on one clock (a header stamp 0 beside epoch time?); "
+                            "replay needs every input on the bag's time base")
+    slack = max(hi - lo, int(TIME_SLACK_S * 1e9))
+    for name, st in present.items():
+        early, late = lo - int(st.stamps[0]), int(st.stamps[-1]) - hi
+        if early > slack or late > slack:
+            side = (f"{early * 1e-9:.6g} s before" if early > slack
+                    else f"{late * 1e-9:.6g} s after")
+            raise ScenarioError(
+                f"{name}.topic: {topics[name]['topic']} has a sample {side} the span all "
+                f"inputs share ({lo * 1e-9:.6f} to {hi * 1e-9:.6f} s; {spans}): a stamp off "
+                "the common time base; fix or drop it")
+    start = min(int(streams[n].stamps[0]) for n in REQUIRED)
+    end = max(int(streams[n].stamps[-1]) for n in REQUIRED)
+    instants = (end - start) // period_ns + 1
+    if instants > MAX_INSTANTS:
+        raise ScenarioError(f"replay: the inputs span {(end - start) * 1e-9:.6g} s, "
+                            f"{instants} control instants at {period_ns * 1e-9:g} s (at most "
+                            f"{MAX_INSTANTS:g}); replay a shorter bag or use a scenario with a "
+                            "longer control period")
+    return start, end
 
 
 def replay(bag, topics, sc):
@@ -132,8 +182,7 @@ def replay(bag, topics, sc):
         if streams[name].stamps.size == 0:
             raise ScenarioError(f"{name}.topic: {topics[name]['topic']} has no messages")
     period_ns = int(round(sc.control_period * 1e9))
-    start = min(int(streams[n].stamps[0]) for n in REQUIRED)
-    end = max(int(streams[n].stamps[-1]) for n in REQUIRED)
+    start, end = check_time_base(streams, topics, period_ns)
     ctl = HomingController.from_scenario(sc)
     mount = np.asarray(sc.array.mount_m, float)
     fix_mode = topics["fix"]["type"]

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..output import read_csv
-from ..scenario import ScenarioError, load_scenario
+from ..scenario import ScenarioError, _read_text, load_scenario
 
 WORLD_NED = "map_ned"
 WORLD_ENU = "map"
@@ -348,6 +348,9 @@ def read_messages(bag, topics=None):
 
     ts = typestore()
     out = {}
+    meta = Path(bag) / "metadata.yaml"
+    if meta.is_file():  # the Reader decodes it without a word on a binary file
+        _read_text(meta, f"BAG: {meta}")
     with Reader(bag) as reader:
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
         for c in conns:
