@@ -91,10 +91,10 @@ def _in_bounds(name, a):
     arr = np.atleast_1d(a)
     if np.any(arr < lo) or np.any(arr > hi):
         each = "each value " if np.ndim(a) else ""
-        shown = np.round(arr, 12).tolist() if arr.size <= 8 else f"{arr.size} values up to " \
-            f"{float(np.max(np.abs(arr))):.6g}"
+        shown = ("[" + ", ".join(f"{x:.6g}" for x in arr) + "]" if arr.size <= 8 else
+                 f"{arr.size} values up to {float(np.max(np.abs(arr))):.6g}")
         raise ParameterError(name, f"{each}must be in [{lo:g}, {hi:g}] {unit} (the range of "
-                                   f"{source}), got {shown if np.ndim(a) else float(a):}")
+                                   f"{source}), got {shown if np.ndim(a) else f'{float(a):g}'}")
     return a
 
 
@@ -179,10 +179,7 @@ class Measurement:
                                             "from_fix for a position fix)")
         if self.position_body_m is not None:
             e = _bounded("position_body_m", self.position_body_m, 3)
-            if not np.linalg.norm(e) > 0.0:
-                raise ParameterError("position_body_m", "must be nonzero (the range must "
-                                                        "be > 0)")
-            if not norm3(e) >= RANGE_MIN:  # as the law computes ρ
+            if not norm3(e) >= RANGE_MIN:  # as the law computes ρ (nonzero, no underflow)
                 raise ParameterError("position_body_m", f"its range must be at least "
                                                         f"{RANGE_MIN:g} m, got {norm3(e):.3g}")
             put("position_body_m", e)
