@@ -371,3 +371,119 @@ def test_a_1000_receiver_array_sets_up_without_the_dense_incidence_matrix():
     assert ua.GB.shape == (3, 1000) and np.all(np.isfinite(cov))
     # G B T is the identity for non-coplanar receivers (eqs. 3-4 compose to d)
     np.testing.assert_allclose(ua.plane_wave_map, np.eye(3), atol=1e-9)
+
+
+# ------------------------------------------------------------------ 11, 20: replay's inputs
+
+T0 = 1_700_000_000 * 10 ** 9  # epoch time, ns
+TOPICS = """[fix]
+topic = "/usbl/fix"
+type = "{fix_type}"
+max_age_s = {fix_age}
+[dvl]
+topic = "/dvl"
+type = "geometry_msgs/msg/TwistStamped"
+[imu]
+topic = "/imu"
+type = "sensor_msgs/msg/Imu"
+"""
+
+
+def write_bag(path, stamps, fix_values=None):
+    """A rosbag2 of a fix (PointStamped, or Float64MultiArray with ``fix_values``), DVL and
+    IMU, with the header stamps ``stamps[topic]`` (ns); bag times = header stamps."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from usbl_homing.interop.rosbag import _Messages, typestore
+
+    ts = typestore()
+    mk = _Messages(ts)
+    with Writer(path, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        kind = "std_msgs/msg/Float64MultiArray" if fix_values else \
+            "geometry_msgs/msg/PointStamped"
+        conns = {"/usbl/fix": w.add_connection("/usbl/fix", kind, typestore=ts),
+                 "/dvl": w.add_connection("/dvl", "geometry_msgs/msg/TwistStamped",
+                                          typestore=ts),
+                 "/imu": w.add_connection("/imu", "sensor_msgs/msg/Imu", typestore=ts)}
+        for topic, times in stamps.items():
+            for ns in times:
+                if topic == "/usbl/fix":
+                    msg = (mk.multiarray(fix_values, ("a",) * len(fix_values)) if fix_values
+                           else mk.point_stamped(ns, "base_link_frd", [100.0, 10.0, 5.0]))
+                elif topic == "/dvl":
+                    msg = mk.twist_stamped(ns, "base_link_frd", [1.0, 0.0, 0.0])
+                else:
+                    msg = mk.imu(ns, "base_link_frd", [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+                w.write(conns[topic], max(ns, 1), ts.serialize_cdr(msg, msg.__msgtype__))
+
+
+def regular(rate_hz, seconds, start=T0):
+    return [start + int(k * 1e9 / rate_hz) for k in range(int(seconds * rate_hz))]
+
+
+def topics_file(tmp_path, fix_type="geometry_msgs/msg/PointStamped", fix_age="10.0"):
+    p = tmp_path / "topics.toml"
+    p.write_text(TOPICS.format(fix_type=fix_type, fix_age=fix_age))
+    return p
+
+
+@pytest.fixture(scope="module")
+def replay_mod():
+    pytest.importorskip("rosbags")
+    from usbl_homing.interop import replay
+
+    return replay
+
+
+def test_replay_of_one_time_base_runs(tmp_path, replay_mod):
+    """The control case: DVL and IMU start 5 s before the fix (acquisition), all epoch."""
+    write_bag(tmp_path / "bag", {"/usbl/fix": regular(1, 20, T0 + 5 * 10 ** 9),
+                                 "/dvl": regular(10, 25), "/imu": regular(10, 25)})
+    rows, summary = replay_mod.replay(tmp_path / "bag",
+                                      replay_mod.read_topics(topics_file(tmp_path)),
+                                      load_scenario("paper-3"))
+    assert summary["instants"] == 250 and summary["commanded"] > 150
+
+
+@pytest.mark.parametrize("case", ["imu stamped 0", "one imu sample 1e6 s late",
+                                  "dvl from another clock"])
+def test_replay_refuses_a_time_base_that_does_not_line_up(tmp_path, replay_mod, case):
+    """A header stamp 0 beside epoch time made replay step ~1.7e10 instants (27 MB/s);
+    one IMU sample 1e6 s late ended in a MemoryError: refused before any stepping, naming
+    the topic and the spans."""
+    stamps = {"/usbl/fix": regular(1, 20), "/dvl": regular(10, 20), "/imu": regular(10, 20)}
+    if case == "imu stamped 0":
+        stamps["/imu"] = [0] * 200
+    elif case == "dvl from another clock":
+        stamps["/dvl"] = regular(10, 20, start=10 ** 9)
+    else:
+        stamps["/imu"] = stamps["/imu"] + [T0 + 10 ** 15]
+    write_bag(tmp_path / "bag", stamps)
+    topics = replay_mod.read_topics(topics_file(tmp_path))
+    with pytest.raises(ScenarioError) as exc:
+        replay_mod.replay(tmp_path / "bag", topics, load_scenario("paper-3"))
+    text = str(exc.value)
+    assert "\n" not in text and "/imu" in text and "/dvl" in text and "/usbl/fix" in text
+    if case == "one imu sample 1e6 s late":
+        assert text.startswith("imu.topic: /imu has a sample 999981 s after"), text
+    else:
+        assert "do not overlap" in text, text
+
+
+def test_a_short_float64multiarray_fix_is_one_line(tmp_path, replay_mod):
+    write_bag(tmp_path / "bag", {"/usbl/fix": regular(1, 5), "/dvl": regular(10, 5),
+                                 "/imu": regular(10, 5)}, fix_values=[0.1, 0.2])
+    topics = replay_mod.read_topics(topics_file(tmp_path, "std_msgs/msg/Float64MultiArray"))
+    with pytest.raises(ScenarioError, match="^fix.topic: .* has 2 elements; it needs 3"):
+        replay_mod.replay(tmp_path / "bag", topics, load_scenario("paper-3"))
+
+
+def test_a_binary_metadata_yaml_and_a_huge_max_age_are_one_line(tmp_path, replay_mod):
+    write_bag(tmp_path / "bag", {"/usbl/fix": regular(1, 5), "/dvl": regular(10, 5),
+                                 "/imu": regular(10, 5)})
+    with pytest.raises(ScenarioError, match="^fix.max_age_s: must be a number > 0 and <= 1e"):
+        replay_mod.read_topics(topics_file(tmp_path, fix_age="1e308"))
+    (tmp_path / "bag" / "metadata.yaml").write_bytes(os.urandom(64) + b"\xff\xfe")
+    with pytest.raises(ScenarioError, match="metadata.yaml: not a UTF-8 text file"):
+        replay_mod.replay(tmp_path / "bag", replay_mod.read_topics(topics_file(tmp_path)),
+                          load_scenario("paper-3"))
