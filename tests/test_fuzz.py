@@ -134,3 +134,41 @@ def test_the_fuzz_reached_both_branches():
         pytest.skip("run together with the command-line fuzz test")
     print(OUTCOMES)
     assert OUTCOMES.get(2, 0) > 0 and sum(v for k, v in OUTCOMES.items() if k != 2) > 0, OUTCOMES
+
+
+gym_argument = st.one_of(hostile_numbers, st.none(), st.text(max_size=4), st.booleans(),
+                         st.sampled_from([0.05, 0.1, 0.2, 1.0, 5, 1e4, 3.5e7]))
+gym_arguments = st.fixed_dictionaries({}, optional={
+    name: gym_argument for name in ("control_period_s", "max_range_m", "w_progress",
+                                    "w_effort", "w_arrival")})
+GYM_OUTCOMES = {}
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow],
+          derandomize=True)
+@given(gym_arguments)
+def test_gym_env_arguments_are_one_line_refusals_or_a_working_env(kw):
+    """HomingEnv's arguments through the loader's checks: a refusal is one line naming the
+    argument; an accepted env resets and steps with observations inside its space."""
+    gym = pytest.importorskip("usbl_homing.gym")
+    if "paper-3" not in GYM_OUTCOMES:
+        GYM_OUTCOMES["paper-3"] = load_scenario("paper-3")
+    sc = GYM_OUTCOMES["paper-3"]
+    try:
+        env = gym.HomingEnv(sc, **kw)
+    except ValueError as exc:
+        msg = one_line_error(exc)
+        assert msg.split(":", 1)[0] in kw, msg
+        GYM_OUTCOMES["refused"] = GYM_OUTCOMES.get("refused", 0) + 1
+        return
+    GYM_OUTCOMES["accepted"] = GYM_OUTCOMES.get("accepted", 0) + 1
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    obs, _, terminated, truncated, info = env.step(np.zeros(4))
+    assert env.observation_space.contains(obs) and info["status"] is None
+
+
+def test_the_gym_fuzz_reached_both_branches():
+    if "paper-3" not in GYM_OUTCOMES:
+        pytest.skip("run together with the Gym fuzz test")
+    assert GYM_OUTCOMES.get("refused", 0) > 0 and GYM_OUTCOMES.get("accepted", 0) > 0
