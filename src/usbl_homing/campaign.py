@@ -12,10 +12,14 @@ to campaign.csv (flushed) as its run finishes, so a kill loses at most the runs 
 and on Ctrl-C or SIGTERM.
 """
 
+import copy
 import csv
+import hashlib
+import io
 import json
 import math
 import os
+import shutil
 import signal
 import threading
 import time
@@ -25,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .outdir import OutputError
 from .runner import StopOnSignals, prepare_run, run_prepared
 from .scenario import ScenarioError, load_scenario
 
@@ -108,10 +113,22 @@ def run_batch(sc, items, keep=(), log_period=None, stop=None):
     return [out[index] for index, _ in items]
 
 
-def run_chunk(source, items, keep, log_period):
+def run_chunk(source, items, keep, log_period, files=None):
     """A chunk of runs ``items = [(index, seed), ...]`` of the scenario ``source`` (a parsed
-    TOML dict, so that it travels to other processes), run as batches; for Dask workers."""
-    sc = load_scenario(source)
+    TOML dict, so that it travels to other processes), run as batches; for Dask workers.
+    ``files``: the text of each file the scenario names (``{"vehicle.file": text}``, see
+    ``portable``), written to a temporary directory on the worker and loaded from there, so
+    that a worker flies the campaign's vehicle whatever its working directory holds."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="usbl-homing-chunk-") as tmp:
+        source = copy.deepcopy(source)
+        for key, text in (files or {}).items():
+            sec, name = key.split(".")
+            path = Path(tmp) / f"{sec}-{name}.toml"
+            path.write_text(text, encoding="utf-8")
+            source[sec][name] = str(path)
+        sc = load_scenario(source)
     out = []
     for row, pos, traj in run_batch(sc, items, keep, log_period):
         out.append((row, pos, None if traj is None else traj.data))
@@ -264,7 +281,8 @@ def estimated_bytes(sc, runs, log_period):
 
 def run_campaign(scenario, runs, seed=0, workers=None, scheduler=None, sample=20,
                  log_period=None, chunk_size=None, progress=True, on_row=None,
-                 client=None, out_dir=None, resume=False, timeout_s=30.0):
+                 client=None, out_dir=None, resume=False, timeout_s=30.0, base_dir=None,
+                 worker_wait_s=None):
     """Run a campaign; returns a CampaignResult (rows sorted by run index).
 
     ``scenario``: preset name, file path or parsed dict. ``workers``: local threads (default:
@@ -275,16 +293,42 @@ def run_campaign(scenario, runs, seed=0, workers=None, scheduler=None, sample=20
     DIR/campaign.csv as it finishes (and write the settings first); ``resume``: continue the
     campaign in ``out_dir``, running only its missing runs. Ctrl-C or SIGTERM stops the
     campaign (no new runs; those in flight finish; a second signal stops them too) and
-    returns what has finished, with ``interrupted`` set.
+    returns what has finished, with ``interrupted`` set. ``base_dir``: what a dict
+    scenario's relative file names are relative to (default: the working directory; a
+    scenario file's own directory for a path). ``worker_wait_s``: how long a Dask campaign
+    waits with no worker before it stops (CampaignStopped; default WORKER_WAIT_S).
     """
     check_campaign_args(runs, seed, workers, sample, log_period, chunk_size, scheduler)
-    source = _source_dict(scenario)
-    sc = load_scenario(source)  # validate before starting anything
-    settings = {"scenario": source, "seed": seed, "runs": runs, "log_period_s": log_period}
-    table = None
-    done_rows = []
-    if out_dir is not None:
-        table, done_rows = _open_table(out_dir, settings, sc, resume, log_period)
+    inp = scenario_input(scenario, base_dir)
+    source = inp.source
+    sc = inp.load()  # validate before starting anything
+    settings = {"scenario": source, "seed": seed, "runs": runs, "log_period_s": log_period,
+                "inputs": inp.fingerprint()}
+    place = None
+    if out_dir is not None:  # checked (a resume: locked and read) before any work
+        place = _CampaignDir(out_dir, settings, sc, resume, log_period)
+    own = None
+    try:
+        if scheduler is not None and client is None:  # reached before any file is made
+            client = own = connect_scheduler(scheduler, timeout_s)
+        table = None
+        done_rows = []
+        if place is not None:
+            table, done_rows = place.open()
+        result = _run(inp, sc, runs, seed, workers, scheduler, client, sample, log_period,
+                      chunk_size, progress, on_row, out_dir, table, done_rows, timeout_s,
+                      worker_wait_s)
+    finally:
+        if place is not None:
+            place.close()
+        if own is not None:
+            own.close()
+    return result
+
+
+def _run(inp, sc, runs, seed, workers, scheduler, client, sample, log_period, chunk_size,
+         progress, on_row, out_dir, table, done_rows, timeout_s, worker_wait_s):
+    source = inp.source
     done = {r["run"] for r in done_rows}
     keep = set(range(min(sample, runs)))
     items = ((k, run_seed(seed, k)) for k in range(runs) if k not in done)  # lazily
@@ -309,9 +353,9 @@ def run_campaign(scenario, runs, seed=0, workers=None, scheduler=None, sample=20
 
     try:
         with StopOnSignals((signal.SIGINT, signal.SIGTERM)) as stop:
-            if scheduler is not None or client is not None:
-                _run_dask(source, list(items), keep, log_period, chunk_size, scheduler,
-                          client, take, stop, timeout_s)
+            if client is not None:
+                _run_dask(inp, list(items), keep, log_period, chunk_size, client, take, stop,
+                          worker_wait_s)
             else:
                 _run_local(sc, items, keep, log_period, workers, take, stop,
                            runs - len(done))
@@ -327,23 +371,84 @@ def run_campaign(scenario, runs, seed=0, workers=None, scheduler=None, sample=20
     result.logs = logs
     meta = {"scenario": sc.name, "seed": seed, "interrupted": result.interrupted,
             "wall_time_s": result.wall_time_s, "resumed": bool(done_rows),
-            "backend": "dask" if (scheduler or client) else "local"}
+            "backend": "dask" if client is not None else "local"}
     result.aggregates = aggregate(result.rows, runs, meta)
     return result
 
 
-def _source_dict(scenario):
-    if isinstance(scenario, dict):
-        return scenario
+NAMED_FILES = ("vehicle.file",)  # the files a scenario names, relative to the scenario file
+
+
+@dataclass
+class ScenarioInput:
+    """A campaign's scenario: ``source``, the parsed TOML as written, and ``base_dir``, the
+    directory its relative file names (``vehicle.file``) are relative to: the scenario
+    file's own directory (the working directory for a preset or a dict)."""
+    source: dict
+    base_dir: Path
+
+    def files(self):
+        """{key: absolute Path} of the files the scenario names."""
+        out = {}
+        for key in NAMED_FILES:
+            sec, name = key.split(".")
+            value = self.source.get(sec, {}).get(name) if isinstance(
+                self.source.get(sec), dict) else None
+            if isinstance(value, str) and value.strip():
+                out[key] = Path(self.base_dir) / value
+        return out
+
+    def resolved(self):
+        """The source with every named file as an absolute path (loadable anywhere)."""
+        data = copy.deepcopy(self.source)
+        for key, path in self.files().items():
+            sec, name = key.split(".")
+            data[sec][name] = str(path.absolute())
+        return data
+
+    def load(self):
+        return load_scenario(self.resolved())
+
+    def portable(self):
+        """{key: text} of the named files, for ``run_chunk`` on another machine."""
+        from .scenario import _read_text
+
+        return {key: _read_text(path, key) for key, path in self.files().items()}
+
+    def fingerprint(self):
+        """What shapes the runs: sha256 of the parsed scenario (canonical JSON), of the bytes
+        of every file it names, and the package version."""
+        from .outdir import package_version
+
+        canon = json.dumps(self.source, sort_keys=True, default=str)
+        files = {}
+        for key, path in self.files().items():
+            try:
+                digest = hashlib.sha256(path.read_bytes()).hexdigest()
+            except OSError as exc:
+                raise ScenarioError(f"{key}: cannot read {path} ({exc.strerror})") from None
+            files[key] = {"path": self.source[key.split(".")[0]][key.split(".")[1]],
+                          "sha256": digest}
+        return {"scenario_sha256": hashlib.sha256(canon.encode()).hexdigest(),
+                "files": files, "version": package_version()}
+
+
+def scenario_input(scenario, base_dir=None):
+    """The ScenarioInput of a preset name, a path to a TOML file or a parsed dict (whose
+    relative file names are relative to ``base_dir``, default the working directory). A
+    preset name is the preset even if a file or directory of that name exists: write
+    ./NAME for the file."""
     import tomllib
 
-    from .scenario import preset_text, scenario_presets
+    from .scenario import _read_text, preset_text, scenario_presets
 
+    if isinstance(scenario, dict):
+        return ScenarioInput(scenario, Path(base_dir or ".").absolute())
     path = Path(str(scenario))
-    if isinstance(scenario, str) and scenario in scenario_presets() and not path.exists():
-        text = preset_text(scenario)
+    if isinstance(scenario, str) and scenario in scenario_presets():
+        text, where = preset_text(scenario), Path(base_dir or ".")
     elif path.is_file():
-        text = path.read_text()
+        text, where = _read_text(path, str(scenario)), path.parent
     else:
         raise ScenarioError(f"{scenario}: no such scenario file or preset (presets: "
                             f"{', '.join(scenario_presets())})")
@@ -351,8 +456,16 @@ def _source_dict(scenario):
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{scenario}: TOML syntax error: {exc}") from None
-    data.setdefault("name", path.stem if path.is_file() else str(scenario))
-    return data
+    except RecursionError:
+        raise ScenarioError(f"{scenario}: TOML nested too deeply") from None
+    data.setdefault("name", path.stem if path.is_file() and scenario not in
+                    scenario_presets() else str(scenario))
+    return ScenarioInput(data, where.absolute())
+
+
+def _source_dict(scenario):
+    """The scenario as a parsed dict (see ``scenario_input``)."""
+    return scenario_input(scenario).source
 
 
 def batch_size(runs, workers):
@@ -423,10 +536,28 @@ def _local(sc, batch, keep, log_period, abort=None):
             for row, pos, traj in run_batch(sc, batch, keep, log_period, stop=abort)]
 
 
-def _connect(Client, scheduler, timeout_s):
-    """A Client for ``scheduler``, or a clear error after ``timeout_s``. Dask's own timeout
-    does not cover a server that accepts the connection and never answers, so the
-    connection is made in a daemon thread and abandoned when it overruns."""
+def connect_scheduler(scheduler, timeout_s=30.0):
+    """A ``distributed.Client`` for ``scheduler`` (tcp://HOST:PORT), or a clear error: at
+    once when nothing listens there (a closed port refuses within milliseconds; one TCP
+    connection, at most 5 s), after ``timeout_s`` otherwise. Dask's own timeout does not
+    cover a server that accepts the connection and never answers, so the client is made in
+    a daemon thread and abandoned when it overruns."""
+    import socket
+
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ScenarioError("--scheduler: needs the cluster extra: pip install "
+                            "'usbl-homing[cluster]'") from None
+    parse_scheduler(scheduler)
+    host, port = str(scheduler)[len("tcp://"):].rsplit(":", 1)
+    try:
+        socket.create_connection((host.strip("[]"), int(port)),
+                                 timeout=min(5.0, timeout_s)).close()
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise ScenarioError(f"--scheduler: cannot reach {scheduler} ({why}); is a Dask "
+                            "scheduler running there?") from None
     box = {}
 
     def connect():
@@ -449,50 +580,76 @@ class CampaignStopped(RuntimeError):
     """The campaign could not go on (e.g. lost Dask workers); its finished rows are kept."""
 
 
-def _run_dask(source, items, keep, log_period, chunk_size, scheduler, client, take, stop,
-              timeout_s):
+WORKER_WAIT_S = 30.0  # a Dask campaign with no worker for this long stops (CampaignStopped)
+
+
+def _n_workers(client):
     try:
-        from distributed import Client, as_completed
-    except ImportError:
-        raise ScenarioError("--scheduler: needs the cluster extra: pip install "
-                            "'usbl-homing[cluster]'") from None
-    own = client is None
-    if own:
-        parse_scheduler(scheduler)
-        client = _connect(Client, scheduler, timeout_s)
+        return len(client.scheduler_info(n_workers=-1).get("workers", {}))
+    except Exception:  # noqa: BLE001 - a lost scheduler: no worker
+        return 0
+
+
+def _run_dask(inp, items, keep, log_period, chunk_size, client, take, stop,
+              worker_wait_s=None):
+    """The runs as chunks on a Dask cluster, polled (so that a signal is seen within a
+    fraction of a second): a chunk lost with its worker is resubmitted (retries); past that,
+    or with no worker left for ``worker_wait_s``, the campaign stops (CampaignStopped)."""
+    from distributed import as_completed
+
+    wait_s = WORKER_WAIT_S if worker_wait_s is None else worker_wait_s
+    n_workers = max(1, sum(w.get("nthreads", 1) for w in
+                           client.scheduler_info().get("workers", {}).values()))
+    size = chunk_size or batch_size(len(items), n_workers)
+    chunks = [items[i:i + size] for i in range(0, len(items), size)]
+    files = inp.portable()
+    futures = client.map(run_chunk, [inp.source] * len(chunks), chunks,
+                         [keep] * len(chunks), [log_period] * len(chunks),
+                         [files] * len(chunks), pure=False, retries=2)
+    pending = as_completed(futures)
+    alone_since = None
+    checked = 0.0
     try:
-        n_workers = max(1, sum(w.get("nthreads", 1) for w in
-                               client.scheduler_info().get("workers", {}).values()))
-        size = chunk_size or batch_size(len(items), n_workers)
-        chunks = [items[i:i + size] for i in range(0, len(items), size)]
-        # a chunk lost with its worker is resubmitted (retries); past that the campaign stops
-        futures = client.map(run_chunk, [source] * len(chunks), chunks,
-                             [keep] * len(chunks), [log_period] * len(chunks), pure=False,
-                             retries=2)
-        try:
-            for fut in as_completed(futures):
+        while not pending.is_empty() and not stop.is_set():
+            batch = pending.next_batch(block=False)
+            if not batch:
+                now = time.monotonic()
+                if now - checked > 0.5:
+                    checked = now
+                    if _n_workers(client):
+                        alone_since = None
+                    elif alone_since is None:
+                        alone_since = now
+                    elif now - alone_since > wait_s:
+                        raise CampaignStopped(
+                            f"no Dask worker left at the scheduler for {wait_s:g} s; the "
+                            "finished rows are kept (add --resume to continue)")
+                time.sleep(0.05)
+                continue
+            for fut in batch:
                 try:
                     out = fut.result()
                 except Exception as exc:  # noqa: BLE001 - KilledWorker, lost scheduler, ...
-                    client.cancel(futures)
                     raise CampaignStopped(f"a chunk of runs failed on the cluster ({exc!r}); "
                                           "the finished rows are kept") from None
                 for row, pos, log in out:
                     take(row, pos, log)
                 if stop.is_set():
                     break
-        except KeyboardInterrupt:  # raised by on_row: stop as Ctrl-C does
-            stop.set()
-        if stop.is_set():
-            client.cancel(futures)
+    except KeyboardInterrupt:  # raised by on_row: stop as Ctrl-C does
+        stop.set()
     finally:
-        if own:
-            client.close()
+        if stop.is_set() or not pending.is_empty():
+            client.cancel(futures)
 
 
 # ---------------------------------------------------------------- files
 
 CAMPAIGN_FILES = ("campaign.csv", "campaign.json", SETTINGS, "report.html", "runs")
+LOCK = ".usbl-homing.lock"
+# what a campaign directory's manifest lists from the start (figures, campaign.json and
+# report.html are added as they are written)
+CAMPAIGN_PATTERNS = ("campaign.csv", SETTINGS, LOCK, "runs/run-*.csv")
 
 
 def row_columns(sc):
@@ -531,41 +688,208 @@ def _cell(v):
     return v
 
 
-def _open_table(out_dir, settings, sc, resume, log_period):
-    """Validate DIR before any run and open its campaign.csv; with ``resume``, check that
-    the settings match and read the rows already there (a line cut by a kill is dropped)."""
-    import shutil
+class CampaignLock:
+    """An exclusive lock on a campaign directory (``flock`` on DIR/.usbl-homing.lock, so a
+    killed holder releases it): one process at a time appends rows or writes the results.
+    ``wait``: block until it is free, else refuse at once (OutputError naming ``option``)."""
 
-    from .output import OutputError, check_out_dir, read_csv_table, write_json
+    def __init__(self, out, option="--out", wait=False):
+        import fcntl
 
-    out = check_out_dir(out_dir, known=CAMPAIGN_FILES, what="a campaign's files")
-    table = out / "campaign.csv"
-    columns = row_columns(sc)
-    if resume:
-        if not (out / SETTINGS).is_file() or not table.is_file():
-            raise OutputError(f"--resume: {out} holds no campaign to resume (no {SETTINGS} "
-                              "and campaign.csv)")
-        old = json.loads((out / SETTINGS).read_text())
+        self.path = Path(out) / LOCK
+        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            holder = os.pread(self.fd, 32, 0).decode("ascii", "replace").strip()
+            os.close(self.fd)
+            raise OutputError(f"{option}: another usbl-homing process (pid {holder or '?'}) is "
+                              f"writing the campaign in {out}; wait for it to end, or stop "
+                              "it, then --resume") from None
+        os.ftruncate(self.fd, 0)
+        os.pwrite(self.fd, f"{os.getpid()}\n".encode(), 0)
+
+    def release(self):
+        if self.fd is not None:
+            os.close(self.fd)  # closing the descriptor releases the flock
+            self.fd = None
+
+
+def _refuse(text):
+    raise OutputError(f"--resume: {text}")
+
+
+class _CampaignDir:
+    """The campaign's output directory: checked before any work (a resume: locked, and its
+    settings, inputs and campaign.csv read and checked), then opened (``open``)."""
+
+    def __init__(self, out_dir, settings, sc, resume, log_period):
+        from .outdir import check_place, read_manifest, sweep
+
+        self.out = Path(out_dir) if str(out_dir).strip() else None
+        self.settings, self.sc, self.resume = settings, sc, resume
+        self.columns = row_columns(sc)
+        self.lock = None
+        self.rows = []
+        self.empty = True
+        if not resume:
+            out = check_place(out_dir, what="a campaign", sibling=False)
+            self._check_new(out)
+            need = estimated_bytes(sc, settings["runs"], log_period)
+            free = shutil.disk_usage(_existing(out)).free
+            if need > free:
+                raise OutputError(
+                    f"--runs: the campaign's files would take about {need / 1e9:.3g} GB and "
+                    f"{out} has {free / 1e9:.3g} GB free; run fewer runs"
+                    + (" or a longer --log-period" if log_period else ""))
+            return
+        out = self.out
+        if out is None or not (out / SETTINGS).is_file():
+            _refuse(f"{out_dir} holds no campaign to resume (no {SETTINGS})")
+        if read_manifest(out) is None:
+            _refuse(f"{out} holds no usbl-homing manifest (a campaign of an earlier version, "
+                    "or not a campaign): start a new campaign in a new directory")
+        check_place(out, option="--out", what="resuming", sibling=False)
+        self.lock = CampaignLock(out, "--resume")
+        try:
+            sweep(out)
+            self._check_settings(out)
+            self.rows, self.empty = _read_rows(out / "campaign.csv", self.columns, settings)
+        except BaseException:
+            self.close()
+            raise
+
+    @staticmethod
+    def _check_new(out):
+        if (out / "campaign.csv").exists() or (out / SETTINGS).exists():
+            raise OutputError(f"--out: {out} holds a campaign already: add --resume to "
+                              "continue it, or choose another directory")
+
+    def _check_settings(self, out):
+        path = out / SETTINGS
+        try:
+            old = json.loads(path.read_bytes().decode("utf-8"))
+        except (OSError, ValueError) as exc:
+            _refuse(f"{path} is damaged ({type(exc).__name__}: {_short(str(exc))}); it is not "
+                    "the settings usbl-homing wrote: start a new campaign")
+        if not isinstance(old, dict) or not {"scenario", "seed", "runs"} <= set(old):
+            _refuse(f"{path} is damaged (not the settings of a campaign): start a new campaign")
+        new = json.loads(json.dumps(self.settings, default=str))
         for key, label in (("scenario", "scenario"), ("seed", "--seed"), ("runs", "--runs"),
                            ("log_period_s", "--log-period")):
-            if old.get(key) != json.loads(json.dumps(settings[key])):
-                raise OutputError(f"--resume: {label} differs from the campaign in {out} "
-                                  f"(was {_short(old.get(key))}, now {_short(settings[key])})")
-        _drop_partial_line(table)
-        rows = {r["run"]: r for r in read_csv_table(table)}  # one per run
-        return _Table(table, columns, new=False), [rows[k] for k in sorted(rows)]
-    if table.exists():
-        raise OutputError(f"--out: {out} holds a campaign already: add --resume to continue "
-                          "it, or choose another directory")
-    out.mkdir(parents=True, exist_ok=True)
-    need = estimated_bytes(sc, settings["runs"], log_period)
-    free = shutil.disk_usage(out).free
-    if need > free:
-        raise OutputError(f"--runs: the campaign's files would take about {need / 1e9:.3g} GB "
-                          f"and {out} has {free / 1e9:.3g} GB free; run fewer runs"
-                          + (" or a longer --log-period" if log_period else ""))
-    write_json(out / SETTINGS, settings)
-    return _Table(table, columns, new=True), []
+            if old.get(key) != new[key]:
+                _refuse(f"{label} differs from the campaign in {out} (was "
+                        f"{_short(old.get(key))}, now {_short(new[key])})")
+        then, now = old.get("inputs"), new["inputs"]
+        if not isinstance(then, dict) or not isinstance(then.get("files"), dict):
+            _refuse(f"the campaign in {out} kept no fingerprint of its inputs (an earlier "
+                    "version): start a new campaign")
+        if then.get("version") != now["version"]:
+            _refuse(f"the campaign in {out} was run by usbl-homing {then.get('version')}, this "
+                    f"is {now['version']}: finish it with that version, or start anew")
+        if then.get("scenario_sha256") != now["scenario_sha256"]:
+            _refuse(f"the scenario differs from the campaign's in {out}")
+        for key in sorted(set(then["files"]) | set(now["files"])):
+            a, b = then["files"].get(key), now["files"].get(key)
+            if a != b:
+                name = (b or a or {}).get("path", "?") if isinstance(b or a, dict) else "?"
+                _refuse(f"{key} {name!r} changed since the campaign in {out} started (sha256 "
+                        f"{_digest(a)} then, {_digest(b)} now); resume with the same files, "
+                        "or start a new campaign")
+
+    def open(self):
+        """campaign.csv opened for appending (a new campaign: the directory, its manifest,
+        the lock and the settings made first); returns (table, rows already there)."""
+        from .outdir import start_dir
+        from .output import write_json
+
+        if self.resume:
+            return _Table(self.out / "campaign.csv", self.columns, new=self.empty), self.rows
+        out = start_dir(self.out, "campaign", CAMPAIGN_PATTERNS)
+        self.lock = CampaignLock(out, "--out")
+        self._check_new(out)  # again, under the lock: of two fresh campaigns, one is refused
+        write_json(out / SETTINGS, self.settings)
+        return _Table(out / "campaign.csv", self.columns, new=True), []
+
+    def close(self):
+        if self.lock is not None:
+            self.lock.release()
+            self.lock = None
+
+
+def _existing(path):
+    p = Path(path).absolute()
+    while not p.exists():
+        p = p.parent
+    return p
+
+
+def _digest(entry):
+    return entry.get("sha256", "?")[:12] if isinstance(entry, dict) else "none"
+
+
+def _read_rows(table, columns, settings):
+    """The rows of campaign.csv, checked: the header must be this campaign's, every row one
+    of its runs (run index and seed), once; a line cut by a kill is dropped. Returns (rows
+    sorted by run, whether the file is empty: its header is still to be written)."""
+    if not table.exists():
+        return [], True
+    _drop_partial_line(table)
+    raw = table.read_bytes()
+    if not raw:
+        return [], True
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        _refuse(f"{table} is damaged (not text at byte {exc.start}); it is not what "
+                "usbl-homing wrote: repair it or start a new campaign")
+    if "\0" in text:
+        _refuse(f"{table} is damaged (a NUL byte at {text.index(chr(0))}): repair it or start "
+                "a new campaign")
+    reader = csv.reader(io.StringIO(text, newline=""))
+    rows = {}
+    try:
+        header = next(reader)
+        if header != columns:
+            diff = next((i for i, (a, b) in enumerate(zip(header, columns)) if a != b),
+                        min(len(header), len(columns)))
+            got = header[diff] if diff < len(header) else "(none)"
+            want = columns[diff] if diff < len(columns) else "(none)"
+            _refuse(f"{table}'s header is not this campaign's (column {diff + 1} is "
+                    f"{_short(got)}, expected {_short(want)}; {len(header)} columns, expected "
+                    f"{len(columns)}): it was changed after usbl-homing wrote it; restore it "
+                    "or start a new campaign")
+        for cells in reader:
+            where = f"{table} line {reader.line_num}"
+            if cells == header:
+                _refuse(f"{where} repeats the header: repair the file or start a new campaign")
+            if len(cells) != len(columns):
+                _refuse(f"{where} has {len(cells)} fields, expected {len(columns)}: repair or "
+                        "remove the line, or start a new campaign")
+            row = {k: _value(v) for k, v in zip(columns, cells)}
+            k = row["run"]
+            if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < settings["runs"]:
+                _refuse(f"{where}: run {_short(cells[0])} is not a run of this campaign "
+                        f"(0-{settings['runs'] - 1})")
+            if row.get("seed") != run_seed(settings["seed"], k):
+                _refuse(f"{where}: the seed is not run {k}'s ({run_seed(settings['seed'], k)})")
+            if row.get("status") not in STATUSES:
+                _refuse(f"{where}: status {_short(row.get('status'))} is not one of "
+                        f"{', '.join(STATUSES)}")
+            if k in rows:
+                _refuse(f"{where} repeats run {k}: repair the file or start a new campaign")
+            rows[k] = row
+    except csv.Error as exc:
+        _refuse(f"{table} is damaged ({exc}): repair it or start a new campaign")
+    except StopIteration:
+        return [], True
+    return [rows[k] for k in sorted(rows)], False
+
+
+def _value(text):
+    from .output import csv_cell_value
+
+    return csv_cell_value(text)
 
 
 def _short(value):
@@ -585,31 +909,51 @@ def _write_log(out, k, data):
     from .output import write_csv
 
     (out / "runs").mkdir(exist_ok=True)
-    tmp = out / "runs" / f".run-{k}.csv.tmp"
-    write_csv(tmp, data)  # the run.csv format (output.write_csv)
-    os.replace(tmp, out / "runs" / f"run-{k}.csv")
+    tmp = out / "runs" / f".run-{k}.csv.tmp-{os.getpid()}-0"
+    try:
+        write_csv(tmp, data)  # the run.csv format (output.write_csv)
+        os.replace(tmp, out / "runs" / f"run-{k}.csv")
+    except BaseException:
+        if tmp.exists():
+            tmp.unlink()
+        raise
 
 
 def write_campaign(out_dir, result, plots=True):
     """campaign.json, the figures and report.html (and campaign.csv and runs/run-K.csv,
-    unless the campaign already streamed them into this directory)."""
+    unless the campaign already streamed them into this directory), each written through a
+    temporary file and renamed; a directory holding files this package did not write is
+    refused (outdir)."""
+    from .outdir import check_place, read_manifest, staged_files, start_dir
     from .output import write_csv_table, write_json
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    if not (out / "campaign.csv").exists():
-        write_csv_table(out / "campaign.csv", result.rows)
-    write_json(out / "campaign.json", result.aggregates)
-    for k, data in sorted(getattr(result, "logs", {}).items()):
-        _write_log(out, k, data)
-    figures = {}
-    if plots and result.rows:
-        from . import plots as plotting
+    manifest = read_manifest(out) if out.is_dir() else None
+    streamed = manifest is not None and (out / "campaign.csv").exists()
+    if not streamed:
+        check_place(out, what="a campaign", sibling=False)
+        if (out / "campaign.csv").exists():
+            raise OutputError(f"--out: {out} holds a campaign already: choose another "
+                              "directory")
+        start_dir(out, "campaign", CAMPAIGN_PATTERNS)
+    lock = CampaignLock(out, wait=True)
+    try:
+        with staged_files(out, "campaign") as tmp:
+            if not streamed:
+                write_csv_table(tmp / "campaign.csv", result.rows)
+            write_json(tmp / "campaign.json", result.aggregates)
+            for k, data in sorted(getattr(result, "logs", {}).items()):
+                _write_log(tmp, k, data)
+            figures = {}
+            if plots and result.rows:
+                from . import plots as plotting
 
-        for name, fig in plotting.campaign_figures(result).items():
-            figures[name] = out / f"{name}.png"
-            fig.savefig(figures[name], dpi=110)
-            plotting.close(fig)
-    from .report import write_campaign_report
+                for name, fig in plotting.campaign_figures(result).items():
+                    figures[name] = tmp / f"{name}.png"
+                    fig.savefig(figures[name], dpi=110)
+                    plotting.close(fig)
+            from .report import write_campaign_report
 
-    write_campaign_report(out, result, figures)
+            write_campaign_report(tmp, result, figures)
+    finally:
+        lock.release()

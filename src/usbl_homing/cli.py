@@ -144,14 +144,20 @@ def _cmd_scenarios():
 
 
 def _cmd_run(args):
-    from .output import check_out_dir, write_run
-    from .runner import simulate
+    import signal
+
+    from .output import check_out_dir, estimated_run_bytes, write_run
+    from .runner import StopOnSignals, simulate
 
     sc = load_scenario(args.scenario)
-    check_out_dir(args.out)  # before the run, not after it
-    traj = simulate(sc, seed=args.seed, interruptible=True)
-    summary = write_run(args.out, traj, plots=not args.no_plots,
-                        log_format=getattr(args, "log_format", "csv"))
+    log_format = getattr(args, "log_format", "csv")
+    # the place before the run, not after it: exists or can be made, writable, room enough
+    check_out_dir(args.out, need_bytes=estimated_run_bytes(sc, log_format, not args.no_plots))
+    # Ctrl-C or SIGTERM: the run ends at its next slice and the partial run is written; a
+    # signal while writing waits for the files to be complete
+    with StopOnSignals((signal.SIGINT, signal.SIGTERM)) as stop:
+        traj = simulate(sc, seed=args.seed, interruptible=True, stop=stop)
+        summary = write_run(args.out, traj, plots=not args.no_plots, log_format=log_format)
     if not args.quiet:
         print(run_line(sc.name, summary) + f" -> {args.out}")
     return traj.exit_code
@@ -238,34 +244,62 @@ def _cmd_compare(args):
     return 0
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM outside a command's own handling: unwinds like Ctrl-C, so that every
+    temporary is removed on the way out."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
 def main(argv=None):
+    import signal
+    import threading
+
     args = _parser().parse_args(argv)
+    old = None
+    if threading.current_thread() is threading.main_thread():
+        old = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        if args.command == "scenarios":
-            _cmd_scenarios()
-            return 0
-        if args.command == "show":
-            _cmd_show(args.name)
-            return 0
-        if args.command == "vehicles":
-            _cmd_vehicles()
-            return 0
-        if args.command == "run":
-            return _cmd_run(args)
-        if args.command == "campaign":
-            return _cmd_campaign(args)
-        if args.command == "compare":
-            return _cmd_compare(args)
-        if args.command == "paper":
-            return _cmd_paper(args)
-        if args.command in _interop.COMMANDS:
-            return _interop.dispatch(args)
+        return _dispatch(args)
     except ScenarioError as exc:
         print(f"usbl-homing: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"usbl-homing: error: {exc}", file=sys.stderr)
+        from .outdir import os_error_line
+
+        print(f"usbl-homing: error: {os_error_line(exc)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:
+        what = "terminated" if isinstance(exc, _Terminated) else "interrupted"
+        print(f"usbl-homing: {what}; nothing half-written is left", file=sys.stderr)
+        return 143 if isinstance(exc, _Terminated) else 130
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+
+
+def _dispatch(args):
+    if args.command == "scenarios":
+        _cmd_scenarios()
+        return 0
+    if args.command == "show":
+        _cmd_show(args.name)
+        return 0
+    if args.command == "vehicles":
+        _cmd_vehicles()
+        return 0
+    if args.command == "run":
+        return _cmd_run(args)
+    if args.command == "campaign":
+        return _cmd_campaign(args)
+    if args.command == "compare":
+        return _cmd_compare(args)
+    if args.command == "paper":
+        return _cmd_paper(args)
+    if args.command in _interop.COMMANDS:
+        return _interop.dispatch(args)
     return 2
 
 

@@ -135,22 +135,39 @@ class CompareResult:
                 "paired_vs_reference": paired}
 
 
+COMPARE_PATTERNS = ("compare.csv", "compare.json", "compare.png", "report.html",
+                    "campaigns/*/")
+
+
 def run_compare(scenario, laws, runs, seed=0, workers=None, scheduler=None, sample=10,
-                out_dir=None, resume=False, progress=True, chunk_size=None):
+                out_dir=None, resume=False, progress=True, chunk_size=None, base_dir=None):
     """One campaign per law, in order, on the same seeds. ``out_dir``: each campaign streams
-    into ``out_dir/campaigns/LAW`` (``resume`` continues them). A Ctrl-C stops the campaign in
-    flight (its finished rows are kept) and starts no further law. Returns a CompareResult;
-    the reference of the paired tests is batista2009 if compared, else the first law."""
-    from .campaign import _source_dict
+    into ``out_dir/campaigns/LAW`` (``resume`` continues them); the directory is checked
+    before anything runs (outdir: a directory holding files this package did not write is
+    refused). A Ctrl-C stops the campaign in flight (its finished rows are kept) and starts
+    no further law. Returns a CompareResult; the reference of the paired tests is
+    batista2009 if compared, else the first law. ``base_dir``: what a dict scenario's
+    relative file names (vehicle.file) are relative to (a scenario file's: its own
+    directory)."""
+    from .campaign import estimated_bytes, scenario_input
+    from .outdir import check_place, start_dir
+    from .scenario import load_scenario
 
     laws = parse_laws(",".join(laws)) if not isinstance(laws, str) else parse_laws(laws)
     _require_scipy()
-    source = _source_dict(scenario)
+    inp = scenario_input(scenario, base_dir)
+    source = inp.source
     sources = {law: law_source(source, law) for law in laws}
-    from .scenario import load_scenario
-
+    sc = None
     for law in laws:  # every law's scenario valid before anything runs
-        load_scenario(sources[law])
+        sc = load_scenario(type(inp)(sources[law], inp.base_dir).resolved())
+    if out_dir is not None:
+        need = len(laws) * estimated_bytes(sc, runs, None)
+        out = check_place(out_dir, need_bytes=need, what="a comparison", sibling=False)
+        if resume and not (out / "campaigns").is_dir():
+            raise ScenarioError(f"--resume: {out} holds no comparison to resume (no "
+                                "campaigns/)")
+        start_dir(out, "compare", COMPARE_PATTERNS)
     campaigns = {}
     for law in laws:
         law_dir = None if out_dir is None else Path(out_dir) / "campaigns" / law
@@ -161,7 +178,7 @@ def run_compare(scenario, laws, runs, seed=0, workers=None, scheduler=None, samp
         res = run_campaign(sources[law], runs, seed=seed, workers=workers, scheduler=scheduler,
                            sample=sample, progress=progress, out_dir=law_dir,
                            resume=resume and law_dir is not None and law_dir.exists(),
-                           chunk_size=chunk_size)
+                           chunk_size=chunk_size, base_dir=inp.base_dir)
         if law_dir is not None:
             write_campaign(law_dir, res, plots=False)
         campaigns[law] = res
@@ -173,23 +190,27 @@ def run_compare(scenario, laws, runs, seed=0, workers=None, scheduler=None, samp
 
 
 def write_compare(out_dir, result, plots=True):
-    """compare.csv, compare.json, compare.png in ``out_dir``; returns compare.json's dict."""
+    """compare.csv, compare.json, compare.png and report.html in ``out_dir``, each written
+    through a temporary file and renamed (a file there that this package did not write is
+    refused, never replaced); returns compare.json's dict."""
+    from .outdir import check_place, staged_files, start_dir
     from .output import write_csv_table, write_json
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    write_csv_table(out / "compare.csv", result.rows)
+    out = check_place(out_dir, what="a comparison", sibling=False)
+    start_dir(out, "compare", COMPARE_PATTERNS)
     summary = result.summary()
-    write_json(out / "compare.json", summary)
-    figures = {}
-    if plots and result.rows:
-        fig = compare_figure(result, summary)
-        fig.savefig(out / "compare.png", dpi=110)
-        import matplotlib.pyplot as plt
+    with staged_files(out, "compare") as tmp:
+        write_csv_table(tmp / "compare.csv", result.rows)
+        write_json(tmp / "compare.json", summary)
+        figures = {}
+        if plots and result.rows:
+            fig = compare_figure(result, summary)
+            fig.savefig(tmp / "compare.png", dpi=110)
+            import matplotlib.pyplot as plt
 
-        plt.close(fig)
-        figures["compare"] = out / "compare.png"
-    write_compare_report(out, result, summary, figures)
+            plt.close(fig)
+            figures["compare"] = tmp / "compare.png"
+        write_compare_report(tmp, result, summary, figures)
     return summary
 
 

@@ -5,7 +5,6 @@ import importlib
 import json
 import math
 import os
-import tempfile
 from fractions import Fraction
 from pathlib import Path
 
@@ -13,6 +12,7 @@ import numba
 import numpy as np
 
 from ._jit import njit_inline
+from .outdir import OutputError, _replace_dir, atomic_write, check_place, staged_dir
 from .simulation import COLUMNS
 
 
@@ -325,62 +325,46 @@ def read_run(path):
     return read_csv(path)
 
 
-def check_out_dir(out_dir, known=RUN_FILES, option="--out", what="a run's outputs"):
-    """Refuse an output directory that cannot take a run's (or campaign's) files: an empty
-    path, a file, or a directory holding anything but the files of an earlier one
-    (``known``, and figures), which writing would replace. Returns the Path."""
-    if out_dir is None or str(out_dir).strip() == "":
-        raise OutputError(f"{option}: must name a directory, got an empty path")
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{option}: {out} exists and is not a directory")
-    if out.is_dir():
-        foreign = sorted(p.name for p in out.iterdir()
-                         if p.name not in known and not p.name.endswith(".png"))
-        if foreign:
-            raise OutputError(f"{option}: {out} holds files that are not {what} "
-                              f"({', '.join(foreign[:3])}); writing there would replace them: "
-                              "choose a new or empty directory")
-    return out
+def check_out_dir(out_dir, known=None, option="--out", what="writing a run",
+                  need_bytes=0):
+    """Refuse, before any work, an output directory that cannot take a run's files (see
+    ``outdir.check_place``: an empty path, a file, a directory holding files this package
+    did not write there, a place that cannot be written or lacks room). Returns the Path.
+    (``known`` is no longer used: what is ours is what the directory's manifest lists.)"""
+    return check_place(out_dir, option=option, need_bytes=need_bytes, what=what)
 
 
-class OutputError(OSError):
-    """An output location that cannot be used: the message names the option."""
+def estimated_run_bytes(sc, log_format="csv", plots=True):
+    """About what a run's files take: its logged rows (24 characters or 8 bytes a number)
+    and the figures (about 1 MB)."""
+    rows = sc.t_max / (sc.dt * max(1, sc.log_every)) + 3
+    size = rows * len(COLUMNS) * (8 if log_format == "npz" else 25)
+    return int(size + (1_500_000 if plots else 10_000))
 
 
 def write_json(path, data):
-    """Strict JSON (non-finite numbers as null, never NaN)."""
+    """Strict JSON (non-finite numbers as null, never NaN), written through a rename."""
     from .runner import finite_or_none
 
-    Path(path).write_text(json.dumps(finite_or_none(data), indent=2, allow_nan=False) + "\n")
+    text = json.dumps(finite_or_none(data), indent=2, allow_nan=False) + "\n"
+    atomic_write(path, text.encode())
 
 
 def replace_dir(tmp, out):
-    """Put the finished directory ``tmp`` at ``out``: the previous ``out`` (if any) is
-    moved aside, then removed, so a crash leaves the old complete run or nothing there,
-    never a mixture."""
-    import shutil
-
-    old = None
-    if out.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-        os.replace(out, old / out.name)
-    os.replace(tmp, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    """Put the finished directory ``tmp`` at ``out`` (see ``outdir``): the previous ``out``
+    (if any) is moved aside, then removed, so a crash leaves the old complete run or the
+    new one there, never a mixture."""
+    _replace_dir(Path(tmp), Path(out))
 
 
 def write_run(out_dir, traj, summary_extra=None, plots=True, log_format="csv"):
     """Write run.csv, summary.json and (unless ``plots`` is False) the figures into a
     temporary directory beside ``out_dir``, then rename it into place (a rerun replaces all
-    of the previous files, stale figures included); return the summary dict. ``log_format``:
+    of the previous files, stale figures included; a directory holding files this package
+    did not write is refused, see ``outdir``); return the summary dict. ``log_format``:
     "csv" (run.csv) or "npz" (run.npz, see ``write_npz``)."""
-    import shutil
-
     out = check_out_dir(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
+    with staged_dir(out, "run") as tmp:
         if log_format == "npz":
             write_npz(tmp / "run.npz", traj)
         else:
@@ -394,10 +378,6 @@ def write_run(out_dir, traj, summary_extra=None, plots=True, log_format="csv"):
             for name, fig in plotting.run_figures(traj).items():
                 fig.savefig(tmp / f"{name}.png", dpi=110)
                 plotting.close(fig)
-        replace_dir(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return summary
 
 
@@ -417,21 +397,23 @@ def write_csv_table(path, rows):
                 row[c], float) else row[c] for c in columns])
 
 
+def csv_cell_value(text):
+    """A campaign.csv cell back as a value: "" as None, True/False, int, float, else text."""
+    if text == "":
+        return None
+    if text in ("True", "False"):
+        return text == "True"
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
 def read_csv_table(path):
     """campaign.csv back as a list of dicts (numbers as float, booleans as bool)."""
-    def value(text):
-        if text == "":
-            return None
-        if text in ("True", "False"):
-            return text == "True"
-        try:
-            return int(text)
-        except ValueError:
-            pass
-        try:
-            return float(text)
-        except ValueError:
-            return text
-
     with open(path, newline="") as fh:
-        return [{k: value(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+        return [{k: csv_cell_value(v) for k, v in row.items()} for row in csv.DictReader(fh)]

@@ -1001,7 +1001,7 @@ def load_scenario(source, name=None):
     else:
         text = None
         path = Path(str(source))
-        if isinstance(source, str) and source in scenario_presets() and not path.exists():
+        if isinstance(source, str) and source in scenario_presets():  # ./NAME: the file
             text = preset_text(source)
             name = name or source
         else:

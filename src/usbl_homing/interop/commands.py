@@ -49,6 +49,14 @@ def dispatch(args):
         raise ScenarioError(f"BAG: {exc}") from None
 
 
+def _size_of(path):
+    """Bytes under ``path`` (a file or a directory)."""
+    p = Path(path)
+    if p.is_file():
+        return p.stat().st_size
+    return sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
+
+
 def _export(args):
     from .rosbag import export_rosbag2
 
@@ -61,10 +69,14 @@ def _export(args):
 def _replay(args):
     from .replay import read_topics, replay, write_replay
 
+    from ..outdir import check_place
+
     if not Path(args.bag).exists():
         raise ScenarioError(f"BAG: {args.bag} does not exist")
     topics = read_topics(args.topics)
     sc = load_scenario(args.scenario)
+    # the place before the replay: its files take about what the recorded bag does
+    check_place(args.out, need_bytes=2 * _size_of(args.bag), what="a replay")
     rows, summary = replay(args.bag, topics, sc)
     write_replay(args.out, rows, summary)
     arrival = summary["arrival_decided_at_s"]

@@ -255,20 +255,26 @@ COLUMN_ORDER = ("t", "status", "commanded", "fix_fresh", "fix_age_s", "dvl_age_s
 
 def write_replay(out_dir, rows, summary):
     """DIR/replay.csv (one row per control instant; empty cells where an instant got no
-    command or an input was missing) and DIR/replay.json (the counts)."""
+    command or an input was missing), DIR/replay.json (the counts) and DIR/replay_bag,
+    written into a temporary directory beside DIR and renamed into place (the output
+    contract of ``outdir``: a DIR holding files this package did not write is refused)."""
     import csv
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from ..outdir import check_place, staged_dir
+    from ..output import write_json
+
+    out = check_place(out_dir, what="a replay")
     present = [c for c in COLUMN_ORDER if any(c in r for r in rows)]
-    with open(out / "replay.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(present)
-        for r in rows:
-            w.writerow(["" if r.get(c) is None else repr(float(r[c]))
-                        if isinstance(r[c], (float, np.floating)) else r[c] for c in present])
-    (out / "replay.json").write_text(json.dumps(summary, indent=2) + "\n")
-    write_replay_bag(out / "replay_bag", rows)
+    with staged_dir(out, "replay", what="a replay") as tmp:
+        with open(tmp / "replay.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(present)
+            for r in rows:
+                w.writerow(["" if r.get(c) is None else repr(float(r[c]))
+                            if isinstance(r[c], (float, np.floating)) else r[c]
+                            for c in present])
+        write_json(tmp / "replay.json", summary)
+        write_replay_bag(tmp / "replay_bag", rows)
 
 
 REPLAY_TOPICS = (
@@ -291,10 +297,8 @@ def write_replay_bag(path, rows):
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     path = Path(path)
-    if path.exists():
-        import shutil
-
-        shutil.rmtree(path)
+    if path.exists():  # never removed: the bag is written where nothing is
+        raise ScenarioError(f"--out: {path} exists; the replay's bag is written new")
     ts = typestore()
     mk = _Messages(ts)
     conns = {}

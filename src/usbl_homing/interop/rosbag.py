@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..output import read_csv
 from ..scenario import ScenarioError, load_scenario
 
 WORLD_NED = "map_ned"
@@ -164,21 +163,73 @@ class _Messages:
             data=np.asarray(values, dtype=np.float64))
 
 
+def _short(text, n=80):
+    text = str(text).replace("\n", " ")
+    return text if len(text) <= n else text[:n - 3] + "..."
+
+
+def _read_log(path):
+    """A run's log (run.csv or run.npz) as columns, or one line saying why it cannot be:
+    cut, garbage, empty, binary, without rows."""
+    import warnings
+
+    from ..output import read_run
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # numpy's "empty input file"
+            cols = read_run(path)
+        lengths = {np.asarray(v).shape for v in cols.values()}
+    except Exception as exc:  # noqa: BLE001 - any parse failure of a damaged file: one line
+        raise ScenarioError(f"RUN_DIR: {path} is damaged or not a run log "
+                            f"({type(exc).__name__}: {_short(exc)})") from None
+    if not cols or len(lengths) != 1 or len(next(iter(lengths))) != 1:
+        raise ScenarioError(f"RUN_DIR: {path} is damaged or not a run log (its columns "
+                            "are not one row of numbers per logged instant)")
+    if next(iter(lengths))[0] == 0:
+        raise ScenarioError(f"RUN_DIR: {path} holds no logged rows (a header only, or empty)")
+    return {k: np.asarray(v, dtype=float) for k, v in cols.items()}
+
+
 def _runs_of(run_dir):
-    """[(prefix, columns dict, transponder or None)] of a run directory or a campaign's logged
-    runs (DIR/runs/run-K.csv)."""
+    """[(prefix, columns dict, transponder or None)] of a run directory (run.csv or run.npz)
+    or a campaign's logged runs (DIR/runs/run-K.csv)."""
+    import re
+
     d = Path(run_dir)
-    if (d / "run.csv").is_file():
-        return [("", read_csv(d / "run.csv"), d)]
-    runs = sorted((d / "runs").glob("run-*.csv"), key=lambda p: int(p.stem.split("-")[1])) \
-        if (d / "runs").is_dir() else []
+    for name in ("run.csv", "run.npz"):
+        if (d / name).is_file():
+            return [("", _read_log(d / name), d)]
+    runs = []
+    if (d / "runs").is_dir():
+        for p in sorted((d / "runs").iterdir()):
+            m = re.fullmatch(r"run-(\d+)\.csv", p.name)
+            if m is None:
+                if p.name.startswith("."):  # a temporary of a campaign that was killed
+                    continue
+                raise ScenarioError(f"RUN_DIR: {p} is not a campaign's run log (runs/ holds "
+                                    "run-K.csv only); move it away to export the runs")
+            runs.append((int(m.group(1)), p))
+        runs.sort()
     if (d / "campaign.csv").is_file() and runs:
-        return [(f"/run_{int(p.stem.split('-')[1]):04d}", read_csv(p), d) for p in runs]
+        return [(f"/run_{k:04d}", _read_log(p), d) for k, p in runs]
     if (d / "campaign.csv").is_file():
         raise ScenarioError(f"RUN_DIR: the campaign in {d} kept no run logs; rerun it with "
                             f"--log-period SECONDS to export its runs")
-    raise ScenarioError(f"RUN_DIR: {d} holds neither run.csv (a run) nor campaign.csv with "
-                        f"runs/ (a campaign)")
+    raise ScenarioError(f"RUN_DIR: {d} holds neither run.csv or run.npz (a run) nor "
+                        f"campaign.csv with runs/ (a campaign)")
+
+
+def _json_file(path):
+    """A summary.json or campaign-settings.json as a dict, or one line."""
+    try:
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ScenarioError(f"RUN_DIR: {path} is damaged ({type(exc).__name__}: "
+                            f"{_short(exc)})") from None
+    if not isinstance(data, dict):
+        raise ScenarioError(f"RUN_DIR: {path} is damaged (not a JSON object)")
+    return data
 
 
 def _transponders(run_dir, prefixes, scenario):
@@ -190,15 +241,20 @@ def _transponders(run_dir, prefixes, scenario):
     if (d / "campaign.csv").is_file():
         from ..output import read_csv_table
 
-        for row in read_csv_table(d / "campaign.csv"):
-            if "target_position_ned_m_0" in row:
-                drawn[f"/run_{int(row['run']):04d}"] = np.array(
-                    [row[f"target_position_ned_m_{i}"] for i in range(3)], float)
+        try:
+            table = read_csv_table(d / "campaign.csv")
+            for line, row in enumerate(table, start=2):
+                if "target_position_ned_m_0" in row:
+                    drawn[f"/run_{int(row['run']):04d}"] = np.array(
+                        [row[f"target_position_ned_m_{i}"] for i in range(3)], float)
+        except Exception as exc:  # noqa: BLE001 - a damaged table: one line
+            raise ScenarioError(f"RUN_DIR: {d / 'campaign.csv'} is damaged "
+                                f"({type(exc).__name__}: {_short(exc)})") from None
     if all(p in drawn for p in prefixes):
         return [drawn[p] for p in prefixes]
     settings = d / "campaign-settings.json"  # a campaign keeps its parsed scenario
     if scenario is None and settings.is_file():
-        source = json.loads(settings.read_text()).get("scenario")
+        source = _json_file(settings).get("scenario")
         if isinstance(source, dict):
             sc = load_scenario(source)
             return [drawn.get(p, np.asarray(sc.target_ned, float)) for p in prefixes]
@@ -206,8 +262,9 @@ def _transponders(run_dir, prefixes, scenario):
         meta = d / "summary.json" if (d / "summary.json").is_file() else d / "campaign.json"
         name = None
         if meta.is_file():
-            info = json.loads(meta.read_text())
-            name = info.get("scenario")
+            name = _json_file(meta).get("scenario")
+            if not isinstance(name, str):
+                name = None
         try:
             sc = load_scenario(name) if name else None
         except ScenarioError:
@@ -256,10 +313,12 @@ def export_rosbag2(run_dir, out, scenario=None):
     _require_rosbags()
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    out = Path(out)
-    if out.exists():
-        raise ScenarioError(f"--out: {out} exists; rosbag2 writes a new directory")
+    from ..outdir import check_place, sweep
+
+    out = check_place(out, must_be_new=True, what="a bag")
     runs = _runs_of(run_dir)
+    need = sum(8 * len(c) * len(next(iter(c.values()))) for _, c, _ in runs) * 3
+    check_place(out, must_be_new=True, need_bytes=need, what="a bag")
     targets = _transponders(run_dir, [p for p, _, _ in runs], scenario)
     for (prefix, cols, _), target in zip(runs, targets):
         _check_transponder(prefix or str(run_dir), cols, target, scenario)
@@ -272,28 +331,41 @@ def export_rosbag2(run_dir, out, scenario=None):
     mk = _Messages(ts)
     count = 0
     out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(f".{out.name}.partial")  # renamed into place when complete
-    if partial.exists():
-        shutil.rmtree(partial)
-    with Writer(partial, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
-        conns = {}
+    sweep(out)
+    # written at a temporary sibling (rosbags makes it: it must not exist), renamed into
+    # place when complete; removed on any failure
+    import os
+    import tempfile
 
-        def put(topic, msg, ns):
-            nonlocal count
-            if topic not in conns:
-                qos = (_latched_qos(),) if topic.endswith("/tf_static") else ()
-                conns[topic] = writer.add_connection(topic, msg.__msgtype__, typestore=ts,
-                                                     offered_qos_profiles=qos)
-            writer.write(conns[topic], ns, ts.serialize_cdr(msg, msg.__msgtype__))
-            count += 1
+    holder = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-{os.getpid()}-", dir=out.parent))
+    partial = holder / out.name
+    try:
+        with Writer(partial, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+            conns = {}
 
-        for (prefix, cols, _), target in zip(runs, targets):
-            _write_run(put, mk, prefix, cols, target)
-    partial.rename(out)
-    mcap = next(out.glob("*.mcap"))  # the storage file is named after the directory
-    mcap.rename(out / f"{out.name}.mcap")
-    meta = out / "metadata.yaml"
-    meta.write_text(meta.read_text().replace(mcap.name, f"{out.name}.mcap"))
+            def put(topic, msg, ns):
+                nonlocal count
+                if topic not in conns:
+                    qos = (_latched_qos(),) if topic.endswith("/tf_static") else ()
+                    conns[topic] = writer.add_connection(topic, msg.__msgtype__,
+                                                         typestore=ts,
+                                                         offered_qos_profiles=qos)
+                writer.write(conns[topic], ns, ts.serialize_cdr(msg, msg.__msgtype__))
+                count += 1
+
+            for (prefix, cols, _), target in zip(runs, targets):
+                _write_run(put, mk, prefix, cols, target)
+        mcap = next(partial.glob("*.mcap"))  # the storage file is named after the directory
+        if mcap.name != f"{out.name}.mcap":
+            mcap.rename(partial / f"{out.name}.mcap")
+            meta = partial / "metadata.yaml"
+            meta.write_text(meta.read_text().replace(mcap.name, f"{out.name}.mcap"))
+        if out.exists():
+            raise ScenarioError(f"--out: {out} appeared while the bag was written; it is "
+                                "left alone")
+        os.replace(partial, out)
+    finally:
+        shutil.rmtree(holder, ignore_errors=True)
     return count
 
 
