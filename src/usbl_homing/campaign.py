@@ -602,10 +602,11 @@ def _run_dask(inp, items, keep, log_period, chunk_size, client, take, stop,
                            client.scheduler_info().get("workers", {}).values()))
     size = chunk_size or batch_size(len(items), n_workers)
     chunks = [items[i:i + size] for i in range(0, len(items), size)]
-    files = inp.portable()
+    files = inp.portable()  # the named files' text travels with the chunks
+    extra = ([files] * len(chunks),) if files else ()
     futures = client.map(run_chunk, [inp.source] * len(chunks), chunks,
-                         [keep] * len(chunks), [log_period] * len(chunks),
-                         [files] * len(chunks), pure=False, retries=2)
+                         [keep] * len(chunks), [log_period] * len(chunks), *extra,
+                         pure=False, retries=2)
     pending = as_completed(futures)
     alone_since = None
     checked = 0.0
