@@ -134,3 +134,235 @@ def test_the_fuzz_reached_both_branches():
         pytest.skip("run together with the command-line fuzz test")
     print(OUTCOMES)
     assert OUTCOMES.get(2, 0) > 0 and sum(v for k, v in OUTCOMES.items() if k != 2) > 0, OUTCOMES
+
+
+# ---------------------------------------------------------------- the output and resume contracts
+# (outdir.py, campaign.py): whatever is done to a campaign's table, whatever a place holds,
+# whatever damage a run's files carry: a one-line refusal (exit 2) that changes nothing, or
+# an honest result; never a traceback, a user's file lost, or a temporary left behind.
+
+def _one_line(capsys, start="usbl-homing: error: "):
+    err = capsys.readouterr().err
+    assert err.startswith(start) and err.count("\n") == 1 and "Traceback" not in err, err
+    return err
+
+
+def _temporaries(d):
+    return [p for p in d.rglob("*") if ".tmp-" in p.name or ".old-" in p.name
+            or "staging" in p.name]
+
+
+def _short_mc(t_max):
+    return preset_text("monte-carlo").replace("t_max_s = 1500.0", f"t_max_s = {t_max}")
+
+
+def _campaign_args(src, out):
+    return ["campaign", str(src), "--runs", "5", "--seed", "4", "--out", str(out),
+            "--no-plots", "--no-progress", "--workers", "1", "--resume"]
+
+
+@pytest.fixture(scope="module")
+def finished_campaign(tmp_path_factory):
+    from usbl_homing.output import read_csv_table
+
+    tmp = tmp_path_factory.mktemp("fuzz-campaign")
+    src = tmp / "mc.toml"
+    src.write_text(_short_mc(30.0))
+    assert main(_campaign_args(src, tmp / "c")[:-1]) == 0
+    return src, tmp / "c", read_csv_table(tmp / "c" / "campaign.csv")
+
+
+table_edit = st.one_of(
+    st.tuples(st.just("truncate"), st.floats(0.0, 1.0)),
+    st.tuples(st.just("delete_line"), st.integers(0, 6)),
+    st.tuples(st.just("repeat_line"), st.integers(0, 6)),
+    st.tuples(st.just("swap_lines"), st.integers(0, 6), st.integers(0, 6)),
+    st.tuples(st.just("byte"), st.floats(0.0, 1.0), st.integers(0, 255)),
+    st.tuples(st.just("insert"), st.floats(0.0, 1.0), st.binary(min_size=1, max_size=12)),
+    st.tuples(st.just("swap_columns"), st.integers(0, 60), st.integers(0, 60)),
+)
+
+
+def _edit_table(data, edit):
+    lines = data.splitlines(keepends=True)
+    kind = edit[0]
+    if kind == "truncate":
+        return data[:int(edit[1] * len(data))]
+    if kind in ("delete_line", "repeat_line", "swap_lines") and lines:
+        i = edit[1] % len(lines)
+        if kind == "delete_line":
+            del lines[i]
+        elif kind == "repeat_line":
+            lines.insert(i, lines[i])
+        else:
+            j = edit[2] % len(lines)
+            lines[i], lines[j] = lines[j], lines[i]
+        return b"".join(lines)
+    if kind == "byte" and data:
+        i = min(int(edit[1] * len(data)), len(data) - 1)
+        return data[:i] + bytes([edit[2]]) + data[i + 1:]
+    if kind == "insert":
+        i = int(edit[1] * len(data))
+        return data[:i] + edit[2] + data[i:]
+    if kind == "swap_columns" and lines:
+        cols = lines[0].rstrip(b"\n").split(b",")
+        i, j = edit[1] % len(cols), edit[2] % len(cols)
+        cols[i], cols[j] = cols[j], cols[i]
+        return b",".join(cols) + b"\n" + b"".join(lines[1:])
+    return data
+
+
+@settings(max_examples=30, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(st.lists(table_edit, min_size=1, max_size=3))
+def test_resume_of_a_tampered_table_refuses_or_completes_the_campaign(
+        finished_campaign, tmp_path_factory, capsys, edits):
+    """--resume after any edit of campaign.csv: exit 2 in one line with the table left as
+    it was, or exit 0 with each run exactly once under the campaign's header (and, when the
+    edits only moved, removed or repeated whole lines, exactly the uninterrupted rows)."""
+    import shutil
+
+    from usbl_homing.output import read_csv_table
+
+    src, camp, rows = finished_campaign
+    out = tmp_path_factory.mktemp("fuzz-resume") / "c"
+    shutil.copytree(camp, out)
+    table = out / "campaign.csv"
+    data = table.read_bytes()
+    header = data.splitlines(keepends=True)[0]
+    for edit in edits:
+        data = _edit_table(data, edit)
+    table.write_bytes(data)
+    capsys.readouterr()
+    code = main(_campaign_args(src, out))
+    assert code in (0, 2)
+    if code == 2:
+        err = _one_line(capsys)
+        assert "--resume" in err
+        assert table.read_bytes() == data
+        return
+    got = read_csv_table(table)
+    assert table.read_bytes().splitlines(keepends=True)[0] == header
+    assert sorted(r["run"] for r in got) == list(range(5))
+    if all(e[0] in ("truncate", "delete_line", "repeat_line", "swap_lines") for e in edits):
+        def key(r):
+            return {k: v for k, v in r.items() if k != "wall_time_s"}
+        assert sorted(map(key, got), key=lambda r: r["run"]) == \
+            sorted(map(key, rows), key=lambda r: r["run"])
+
+
+# what a user may have put in an output place: (path, bytes)
+user_files = st.lists(st.tuples(
+    st.sampled_from(["compare.csv", "compare.json", "report.html", "compare.png", "notes.txt",
+                     "replay.csv", "replay.json", "replay_bag/metadata.yaml",
+                     "replay_bag/mine.mcap", "campaigns/alos/campaign.csv",
+                     "campaigns/alos/notes.txt", "sub/deep/x.bin", ".hidden",
+                     ".usbl-homing-manifest.json"]),
+    st.binary(max_size=40)), max_size=3, unique_by=lambda t: t[0])
+
+
+@pytest.fixture(scope="module")
+def recorded_bag(tmp_path_factory):
+    pytest.importorskip("rosbags")
+    from usbl_homing.interop.rosbag import export_rosbag2
+    from usbl_homing.output import write_run
+    from usbl_homing.runner import simulate
+
+    tmp = tmp_path_factory.mktemp("fuzz-bag")
+    write_run(tmp / "run", simulate(load_scenario("close-range")), plots=False)
+    export_rosbag2(tmp / "run", tmp / "bag", scenario="close-range")
+    return tmp / "bag"
+
+
+def _snapshot(d):
+    from pathlib import Path
+
+    return {p.relative_to(d).as_posix(): p.read_bytes() for p in Path(d).rglob("*")
+            if p.is_file()}
+
+
+@settings(max_examples=24, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(st.sampled_from(["compare", "replay"]), user_files)
+def test_compare_and_replay_never_touch_a_users_files(recorded_bag, tmp_path_factory, capsys,
+                                                      command, files):
+    """An output place holding any files a user put there: refused in one line with every
+    file as it was; a place with nothing in it is written, with its manifest."""
+    from pathlib import Path
+
+    root = tmp_path_factory.mktemp("fuzz-place")
+    out = root / "out"
+    out.mkdir()
+    for name, content in files:
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        (out / name).write_bytes(content)
+    before = _snapshot(out)
+    if command == "compare":
+        src = root / "mc.toml"
+        src.write_text(_short_mc(20.0))
+        argv = ["compare", str(src), "--laws", "batista2009,alos", "--runs", "2",
+                "--workers", "1", "--out", str(out), "--no-progress", "--no-plots"]
+    else:
+        argv = ["replay", str(recorded_bag), "--topics",
+                str(Path(__file__).resolve().parents[1] / "examples" / "replay-topics.toml"),
+                "--scenario", "close-range", "--out", str(out)]
+    capsys.readouterr()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        code = main(argv)
+    if before:
+        assert code == 2
+        err = _one_line(capsys)
+        assert "--out" in err
+        assert _snapshot(out) == before
+    else:
+        assert code == 0, capsys.readouterr().err
+        assert (out / ".usbl-homing-manifest.json").is_file()
+    assert _temporaries(root) == []
+
+
+@pytest.fixture(scope="module")
+def run_to_export(tmp_path_factory):
+    from usbl_homing.output import write_run
+    from usbl_homing.runner import simulate
+
+    tmp = tmp_path_factory.mktemp("fuzz-export")
+    write_run(tmp / "run", simulate(load_scenario("close-range")), plots=False)
+    return tmp / "run"
+
+
+file_edit = st.tuples(st.sampled_from(["run.csv", "summary.json"]), table_edit)
+
+
+@settings(max_examples=25, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(st.lists(file_edit, min_size=1, max_size=3))
+def test_export_of_a_damaged_run_refuses_in_one_line_or_exports_it(
+        run_to_export, tmp_path_factory, capsys, edits):
+    """Any edit of run.csv or summary.json: exit 2 in one line naming RUN_DIR, --scenario or
+    --out and no bag, or a bag with one /odom message per row of the log as it reads back."""
+    pytest.importorskip("rosbags")
+    import shutil
+
+    from usbl_homing.interop.rosbag import read_messages
+    from usbl_homing.output import read_csv
+
+    root = tmp_path_factory.mktemp("fuzz-exp")
+    d = root / "run"
+    shutil.copytree(run_to_export, d)
+    for name, edit in edits:
+        (d / name).write_bytes(_edit_table((d / name).read_bytes(), edit))
+    capsys.readouterr()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        code = main(["export", str(d), "--format", "rosbag2", "--out", str(root / "bag"),
+                     "--scenario", "close-range"])
+    assert code in (0, 2)
+    if code == 2:
+        err = _one_line(capsys)
+        assert any(k in err for k in ("RUN_DIR", "--scenario", "--out")), err
+        assert not (root / "bag").exists()
+    else:
+        n = len(read_csv(d / "run.csv")["t"])
+        assert len(read_messages(root / "bag", ["/odom"])["/odom"][1]) == n
+    assert _temporaries(root) == []

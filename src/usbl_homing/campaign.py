@@ -805,7 +805,10 @@ class _CampaignDir:
         from .output import write_json
 
         if self.resume:
-            return _Table(self.out / "campaign.csv", self.columns, new=self.empty), self.rows
+            table = self.out / "campaign.csv"
+            if table.exists():
+                _drop_partial_line(table)  # only now: a refused resume changes nothing
+            return _Table(table, self.columns, new=self.empty), self.rows
         out = start_dir(self.out, "campaign", CAMPAIGN_PATTERNS)
         self.lock = CampaignLock(out, "--out")
         self._check_new(out)  # again, under the lock: of two fresh campaigns, one is refused
@@ -835,8 +838,8 @@ def _read_rows(table, columns, settings):
     sorted by run, whether the file is empty: its header is still to be written)."""
     if not table.exists():
         return [], True
-    _drop_partial_line(table)
     raw = table.read_bytes()
+    raw = raw[:raw.rfind(b"\n") + 1]  # a line cut by a kill: dropped when the table opens
     if not raw:
         return [], True
     try:
