@@ -493,3 +493,21 @@ def test_export_refuses_an_existing_out_before_reading(run_dir, tmp_path, capsys
                  str(tmp_path / "bag")]) == 2
     one_line_error(capsys, "--out", "exists")
     assert snapshot(tmp_path / "bag") == {"mine": b"x"}
+
+
+def test_a_run_is_never_written_over_a_campaign(tmp_path, capsys):
+    """The campaign's files are this package's, but a run replaces its directory whole: a
+    mistyped --out must not swap a campaign away."""
+    src = tmp_path / "mc.toml"
+    src.write_text(short_mc(20.0))
+    camp = tmp_path / "c"
+    assert main(["campaign", str(src), "--runs", "2", "--out", str(camp), "--no-plots",
+                 "--no-progress", "--workers", "1"]) == 0
+    before = snapshot(camp)
+    assert main(["run", "close-range", "--out", str(camp), "--no-plots"]) == 2
+    one_line_error(capsys, "--out", "campaign")
+    assert main(["replay", "BAG-that-does-not-matter", "--topics", str(TOPICS_TOML),
+                 "--scenario", "close-range", "--out", str(camp)]) == 2
+    capsys.readouterr()
+    assert {k: v for k, v in snapshot(camp).items() if k != ".usbl-homing.lock"} == {
+        k: v for k, v in before.items() if k != ".usbl-homing.lock"}

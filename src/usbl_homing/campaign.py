@@ -734,7 +734,7 @@ class _CampaignDir:
         self.rows = []
         self.empty = True
         if not resume:
-            out = check_place(out_dir, what="a campaign", sibling=False)
+            out = check_place(out_dir, what="a campaign", sibling=False, kind="campaign")
             self._check_new(out)
             need = estimated_bytes(sc, settings["runs"], log_period)
             free = shutil.disk_usage(_existing(out)).free
@@ -750,7 +750,7 @@ class _CampaignDir:
         if read_manifest(out) is None:
             _refuse(f"{out} holds no usbl-homing manifest (a campaign of an earlier version, "
                     "or not a campaign): start a new campaign in a new directory")
-        check_place(out, option="--out", what="resuming", sibling=False)
+        check_place(out, option="--out", what="resuming", sibling=False, kind="campaign")
         self.lock = CampaignLock(out, "--resume")
         try:
             sweep(out)
@@ -935,7 +935,7 @@ def write_campaign(out_dir, result, plots=True):
     manifest = read_manifest(out) if out.is_dir() else None
     streamed = manifest is not None and (out / "campaign.csv").exists()
     if not streamed:
-        check_place(out, what="a campaign", sibling=False)
+        check_place(out, what="a campaign", sibling=False, kind="campaign")
         if (out / "campaign.csv").exists():
             raise OutputError(f"--out: {out} holds a campaign already: choose another "
                               "directory")

@@ -163,7 +163,8 @@ def run_compare(scenario, laws, runs, seed=0, workers=None, scheduler=None, samp
         sc = load_scenario(type(inp)(sources[law], inp.base_dir).resolved())
     if out_dir is not None:
         need = len(laws) * estimated_bytes(sc, runs, None)
-        out = check_place(out_dir, need_bytes=need, what="a comparison", sibling=False)
+        out = check_place(out_dir, need_bytes=need, what="a comparison", sibling=False,
+                          kind="compare")
         if resume and not (out / "campaigns").is_dir():
             raise ScenarioError(f"--resume: {out} holds no comparison to resume (no "
                                 "campaigns/)")
@@ -196,7 +197,7 @@ def write_compare(out_dir, result, plots=True):
     from .outdir import check_place, staged_files, start_dir
     from .output import write_csv_table, write_json
 
-    out = check_place(out_dir, what="a comparison", sibling=False)
+    out = check_place(out_dir, what="a comparison", sibling=False, kind="compare")
     start_dir(out, "compare", COMPARE_PATTERNS)
     summary = result.summary()
     with staged_files(out, "compare") as tmp:

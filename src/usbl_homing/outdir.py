@@ -30,7 +30,7 @@ WRITTEN_BY = "usbl-homing"
 # temporaries: .NAME.tmp-PID-XXXX / .NAME.old-PID-XXXX beside a directory written whole,
 # .usbl-homing-staging-PID-XXXX inside one written in place, .FILE.tmp-PID-XXXX beside a file
 _TEMP = re.compile(r"\.(?P<name>.+)\.(?P<kind>tmp|old)-(?P<pid>\d+)-[^/]*")
-_STAGING = re.compile(r"\.usbl-homing-staging-(?P<pid>\d+)-[^/]*")
+_STAGING = re.compile(r"\.usbl-homing-(staging|probe)-(?P<pid>\d+)-[^/]*")
 
 
 class OutputError(OSError):
@@ -116,6 +116,15 @@ def foreign_entries(directory, limit=4):
     return found[:limit]
 
 
+def check_kind(out, kind, option="--out", what="writing"):
+    """Refuse a directory whose manifest says it holds another kind of output."""
+    manifest = read_manifest(out)
+    if kind is None or manifest is None or manifest.get("kind") == kind:
+        return
+    raise OutputError(f"{option}: {out} holds a {manifest.get('kind')}'s files (written by "
+                      f"usbl-homing); {what} would replace them: choose another directory")
+
+
 def _refuse_foreign(out, option, foreign, what):
     more = "" if len(foreign) < 4 else ", ..."
     raise OutputError(f"{option}: {out} holds files usbl-homing did not write there "
@@ -136,7 +145,8 @@ def _probe(directory, option, out):
     """Create and remove a file in ``directory``: the only sure test of writability (a
     read-only mount, permissions, a full inode table)."""
     try:
-        fd, name = tempfile.mkstemp(prefix=".usbl-homing-probe-", dir=directory)
+        fd, name = tempfile.mkstemp(prefix=f".usbl-homing-probe-{os.getpid()}-",
+                                    dir=directory)
         os.close(fd)
         os.unlink(name)
     except OSError as exc:
@@ -145,12 +155,13 @@ def _probe(directory, option, out):
 
 
 def check_place(out, option="--out", need_bytes=0, what="writing", must_be_new=False,
-                sibling=True):
+                sibling=True, kind=None):
     """Refuse, before any work, a place that cannot take the output: an empty path, a file,
     a path under a file, a directory holding files this package did not write there (or
     any directory when ``must_be_new``), a place that cannot be written, or one without
-    ``need_bytes`` free. ``sibling``: the output is written beside ``out`` and renamed, so
-    its parent must be writable too. Returns the Path."""
+    ``need_bytes`` free, or one holding another kind of output than ``kind`` (a run is
+    never written over a campaign). ``sibling``: the output is written beside ``out`` and
+    renamed, so its parent must be writable too. Returns the Path."""
     if out is None or str(out).strip() == "":
         raise OutputError(f"{option}: must name a directory, got an empty path")
     out = Path(out)
@@ -169,6 +180,7 @@ def check_place(out, option="--out", need_bytes=0, what="writing", must_be_new=F
         foreign = foreign_entries(out)
         if foreign:
             _refuse_foreign(out, option, foreign, what)
+        check_kind(out, kind, option, what)
     base = _nearest_existing(out)
     if not base.is_dir():
         raise OutputError(f"{option}: {out} cannot be created: {base} is a file, not a "
@@ -313,6 +325,7 @@ def staged_dir(out, kind, option="--out", what="writing"):
                 foreign = foreign_entries(out)
                 if foreign:
                     _refuse_foreign(out, option, foreign, what)
+                check_kind(out, kind, option, what)
             mode = (os.stat(out).st_mode & 0o7777) if out.is_dir() else _umask_mode()
             os.chmod(tmp, mode)
             _replace_dir(tmp, out)

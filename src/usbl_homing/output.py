@@ -326,12 +326,12 @@ def read_run(path):
 
 
 def check_out_dir(out_dir, known=None, option="--out", what="writing a run",
-                  need_bytes=0):
+                  need_bytes=0, kind="run"):
     """Refuse, before any work, an output directory that cannot take a run's files (see
     ``outdir.check_place``: an empty path, a file, a directory holding files this package
     did not write there, a place that cannot be written or lacks room). Returns the Path.
     (``known`` is no longer used: what is ours is what the directory's manifest lists.)"""
-    return check_place(out_dir, option=option, need_bytes=need_bytes, what=what)
+    return check_place(out_dir, option=option, need_bytes=need_bytes, what=what, kind=kind)
 
 
 def estimated_run_bytes(sc, log_format="csv", plots=True):
@@ -364,7 +364,7 @@ def write_run(out_dir, traj, summary_extra=None, plots=True, log_format="csv"):
     did not write is refused, see ``outdir``); return the summary dict. ``log_format``:
     "csv" (run.csv) or "npz" (run.npz, see ``write_npz``)."""
     out = check_out_dir(out_dir)
-    with staged_dir(out, "run") as tmp:
+    with staged_dir(out, "run", what="writing a run") as tmp:
         if log_format == "npz":
             write_npz(tmp / "run.npz", traj)
         else:

@@ -76,7 +76,7 @@ def _replay(args):
     topics = read_topics(args.topics)
     sc = load_scenario(args.scenario)
     # the place before the replay: its files take about what the recorded bag does
-    check_place(args.out, need_bytes=2 * _size_of(args.bag), what="a replay")
+    check_place(args.out, need_bytes=2 * _size_of(args.bag), what="a replay", kind="replay")
     rows, summary = replay(args.bag, topics, sc)
     write_replay(args.out, rows, summary)
     arrival = summary["arrival_decided_at_s"]

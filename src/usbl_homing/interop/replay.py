@@ -263,7 +263,7 @@ def write_replay(out_dir, rows, summary):
     from ..outdir import check_place, staged_dir
     from ..output import write_json
 
-    out = check_place(out_dir, what="a replay")
+    out = check_place(out_dir, what="a replay", kind="replay")
     present = [c for c in COLUMN_ORDER if any(c in r for r in rows)]
     with staged_dir(out, "replay", what="a replay") as tmp:
         with open(tmp / "replay.csv", "w", newline="") as fh:
