@@ -146,23 +146,43 @@ def test_sigkill_while_writing_leaves_nothing_after_the_next_run(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]
 
 
-def test_sigterm_during_run_writes_the_partial_run(tmp_path):
+def test_sigterm_during_run_writes_the_partial_run(tmp_path, monkeypatch):
     """As Ctrl-C does: status interrupted, exit 130, the files complete (was exit 143 and
-    nothing written)."""
-    src = tmp_path / "long.toml"
-    src.write_text(preset_text("paper-3").replace("t_max_s = 1500.0", "t_max_s = 20000.0"))
-    d = tmp_path / "d"
-    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
-    proc = subprocess.Popen([sys.executable, "-m", "usbl_homing.cli", "run", str(src),
-                             "--out", str(d), "--no-plots"], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    time.sleep(6.0)  # imported, compiled (cached) and running
-    assert proc.poll() is None, proc.communicate()
-    proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
-    summary = json.loads((d / "summary.json").read_text())
-    assert summary["status"] == "interrupted"
+    nothing written). The signal is sent to this process once the simulation has begun."""
+    import threading
+
+    import usbl_homing.runner as runner
+
+    started = threading.Event()
+    real = runner.simulate
+    monkeypatch.setattr(runner, "simulate",
+                        lambda *a, **k: started.set() or real(*a, **k))
+    src = tmp_path / "far.toml"  # 10 km to go: far longer than the signal takes
+    src.write_text(preset_text("paper-1").replace("position_ned_m = [500.0, 500.0, 500.0]",
+                                                  "position_ned_m = [9000.0, 5000.0, 500.0]")
+                   .replace("t_max_s = 1500.0", "t_max_s = 20000.0"))
+
+    def terminate():
+        if started.wait(120):
+            time.sleep(0.5)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    def unhandled(signum, frame):  # what SIGTERM does to a command that does not handle it
+        raise SystemExit(143)
+
+    previous = signal.signal(signal.SIGTERM, unhandled)
+    th = threading.Thread(target=terminate, daemon=True)
+    th.start()
+    t = time.time()
+    try:
+        code = main(["run", str(src), "--out", str(tmp_path / "d"), "--no-plots"])
+    finally:
+        th.join()
+        signal.signal(signal.SIGTERM, previous)
+    assert code == 130
+    assert time.time() - t < 60  # stopped, not run to its end
+    summary = json.loads((tmp_path / "d" / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["t_final"] < 20000.0
     assert temporaries(tmp_path) == []
 
 
