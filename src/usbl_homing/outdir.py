@@ -13,7 +13,6 @@ replay).
 - A directory replaced keeps its mode; a new one gets the umask's.
 """
 
-import errno
 import fnmatch
 import json
 import os
@@ -361,6 +360,7 @@ def staged_files(out, kind, patterns=()):
     ``patterns``. On any exception the temporary is removed and nothing is replaced."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    sweep(out)
     tmp = Path(tempfile.mkdtemp(prefix=f".usbl-homing-staging-{os.getpid()}-", dir=out))
     try:
         yield tmp
