@@ -181,17 +181,29 @@ class Measurement:
 class Command:
     """The law's output: ``tau = [τ_u (N), τ_p, τ_q, τ_r (N m)]`` (after the actuator limits,
     if the controller has them), error variables z and V2. ``clipped``: per channel, whether
-    the limit clipped it; ``tau_law``: the law's value before clipping."""
+    the limit clipped it; ``tau_law``: the law's value before clipping.
+    ``current_body_mps``: the current the law used, after the estimate guard (eq. 27: scaled
+    back to ``current_limit`` V_d when ``current_guarded``); ``current_estimate_body_mps``:
+    the current before the guard (the observer's v̂_c, the known current, or zero)."""
 
     tau: np.ndarray
     z: np.ndarray
     V2: float
     position_body_m: np.ndarray  # e of eq. (24): the fix, or the prediction ê
-    current_body_mps: np.ndarray  # the current the law used
+    current_body_mps: np.ndarray  # the current the law used (after the guard)
     current_guarded: bool
     fix_used: bool = True  # False: the law ran on its prediction (no fix this sample)
     clipped: tuple = (False, False, False, False)
     tau_law: np.ndarray = None
+    current_estimate_body_mps: np.ndarray = None  # before the guard
+
+    @staticmethod
+    def guarded_current(v_c, guard, Vd, limit):
+        """The current the law uses (homing.law_core): v_c through the guard of eq. (27) when
+        ``guard`` (an estimate) or |v_c| >= V_d, else v_c itself."""
+        if guard or np.linalg.norm(v_c) >= Vd:
+            return guard_current(v_c, np.zeros(3), Vd, limit)[0]
+        return np.array(v_c, dtype=float)
 
     @property
     def range_m(self):
@@ -360,9 +372,10 @@ class HomingController:
         clipped = (False, False, False, False)
         if self.limits is not None:
             clipped = tuple(bool(c) for c in saturate_inplace(tau, self._saturation))
-        cmd = Command(tau=tau, z=z, V2=float(V2), position_body_m=e, current_body_mps=v_c,
+        used = Command.guarded_current(v_c, guard, self.gains.Vd, self.gains.current_limit)
+        cmd = Command(tau=tau, z=z, V2=float(V2), position_body_m=e, current_body_mps=used,
                       current_guarded=bool(guarded), fix_used=fix, clipped=clipped,
-                      tau_law=tau_law)
+                      tau_law=tau_law, current_estimate_body_mps=v_c)
         return cmd, omega_g, q, e, v_r, omega, v_c, fix, obs0, d2
 
     def step(self, measurement, dt):

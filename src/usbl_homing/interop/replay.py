@@ -223,7 +223,7 @@ def replay(bag, topics, sc):
         counts["commanded"] += 1
         counts["fixes_used"] += int(fresh)
         R = quat_to_rotmat(imu[0:4])
-        vc_ned = R @ cmd.current_body_mps
+        vc_ned = R @ cmd.current_estimate_body_mps  # v̂_c before the guard (the log's vc_hat)
         row.update({"commanded": 1, "fix_fresh": int(fresh),
                     **{f"tau_{a}": x for a, x in zip("upqr", cmd.tau)},
                     **{f"clipped_{a}": int(x) for a, x in zip("upqr", cmd.clipped)},
