@@ -111,6 +111,10 @@ class Field:
 
 
 SAMPLED = ("sampled",)
+SQRT2 = 2.0 ** 0.5
+# [usbl] datasheet keys: key -> (the key it replaces, what converts it, as text)
+DATASHEET_KEYS = {"range_sigma_m": ("range_time_sigma_s", "/ array.sound_speed_mps"),
+                  "tdoa_sigma_s": ("toa_sigma_s", "/ √2")}
 _F = Field
 FIELDS = [
     _F("name", "text", "", doc="the scenario's name (default: the file name)"),
@@ -250,8 +254,17 @@ FIELDS = [
     # the USBL link (sampled mode)
     _F("usbl.range_time_sigma_s", "number", 0.0, low=0.0, high=1.0, unit="s", modes=SAMPLED,
        doc="common mode: noise on the one-way travel time"),
+    _F("usbl.range_sigma_m", "number", None, low=0.0, high=1500.0, unit="m", modes=SAMPLED,
+       doc="instead of range_time_sigma_s, a datasheet's range noise: range_time_sigma_s = "
+           "range_sigma_m / array.sound_speed_mps (the range is the assumed sound speed times "
+           "the one-way travel time)"),
     _F("usbl.toa_sigma_s", "number", 0.0, low=0.0, high=0.01, unit="s", modes=SAMPLED,
        doc="differential mode: noise on each receiver's time of arrival"),
+    _F("usbl.tdoa_sigma_s", "number", None, low=0.0, high=0.01 * SQRT2, unit="s",
+       modes=SAMPLED,
+       doc="instead of toa_sigma_s, a datasheet's noise per receiver pair (TDOA): toa_sigma_s "
+           "= tdoa_sigma_s / √2 (a pair's TDOA is the difference of two independent times of "
+           "arrival, σ_pair = √2 σ_receiver)"),
     _F("usbl.ping_period_s", "special", "control", low=1e-6, high=1e4, unit="s",
        modes=SAMPLED, doc="\"control\" or a whole multiple of the control period"),
     _F("usbl.acoustic_latency", "bool", False, modes=SAMPLED,
@@ -310,6 +323,14 @@ SECTIONS = ("vehicle", "array", "target", "initial", "current", "controller", "o
             "baseline")
 
 
+def did_you_mean(word, candidates):
+    """" (did you mean X?)" for the nearest of ``candidates`` (difflib), or ""."""
+    import difflib
+
+    close = difflib.get_close_matches(str(word), list(candidates), n=1)
+    return f" (did you mean {close[0]}?)" if close else ""
+
+
 def _fmt(x):
     return f"{x:g}" if isinstance(x, float) else str(x)
 
@@ -355,7 +376,7 @@ class _Section:
             allowed = sorted(f.key[len(prefix):] for f in FIELDS if f.key.startswith(prefix)
                              and "." not in f.key[len(prefix):]) if self.name else sorted(
                 self.used)
-            hint = HINTS.get(self.field(unknown[0]), "")
+            hint = HINTS.get(self.field(unknown[0]), "") or did_you_mean(unknown[0], allowed)
             raise ScenarioError(f"{self.field(unknown[0])}: unknown key in {where}{hint}; "
                                 f"allowed: {', '.join(allowed)}")
 
@@ -479,7 +500,41 @@ def reference_markdown():
         name = f.key.split(".", 1)[-1]
         lines.append(f"| `{name}` | {kind} | {default} | {allowed} | {f.unit} | {modes} | "
                      f"{f.doc} |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + _array_presets_markdown()) + "\n"
+
+
+# What array.radius_m means for each array.preset (usbl.ARRAY_PRESETS builds the receivers)
+ARRAY_PRESET_GEOMETRY = {
+    "hemisphere17": "the radius of the hemisphere: 1 receiver on its pole at [r, 0, 0] and two "
+                    "rings of 8, at 45° and 90° from +x, 45° apart in azimuth (the 90° ring "
+                    "lies in the y-z plane)",
+    "sharp17": "the radius of the base circle: 1 receiver at the tip [r, 0, 0] and 16 on a "
+               "circle of radius r in the y-z plane (x = 0), 22.5° apart",
+    "tetrahedron4": "the radius of the sphere the regular tetrahedron is inscribed in (the "
+                    "distance of every receiver from the acoustic centre): one vertex at "
+                    "[r, 0, 0], three at x = -r/3; edge = r √(8/3)",
+}
+
+
+def _array_presets_markdown():
+    """The array presets' geometry, with numbers computed from usbl.ARRAY_PRESETS."""
+    r = FIELD["array.radius_m"].default
+    lines = ["", "## Array presets (`[array] preset`, `radius_m`)", "",
+             "Receiver positions are in the array frame (body axes: x forward, y starboard, "
+             "z down) about the acoustic centre, which sits at `array.mount_position_m` in the "
+             "body. The baselines are at the default `radius_m` = "
+             f"{_fmt(r)} m and scale with it.", "",
+             "| preset | receivers | `radius_m` is | baselines at r = "
+             f"{_fmt(r)} m: shortest, longest | receivers' x (extent along the axis) |",
+             "|---|---|---|---|---|"]
+    for name in sorted(ARRAY_PRESETS):
+        pts = ARRAY_PRESETS[name](r)
+        d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)[np.triu_indices(len(pts), 1)]
+        xs = np.unique(np.round(pts[:, 0], 12))
+        lines.append(f"| `{name}` | {len(pts)} | {ARRAY_PRESET_GEOMETRY[name]} | "
+                     f"{d.min():.4g} m, {d.max():.4g} m | "
+                     f"{', '.join(f'{x:.4g}' for x in xs)} m |")
+    return lines
 
 
 def _positive_definite(field, A, symmetric=True):
@@ -666,7 +721,25 @@ class Realism:
     fixed_factors: dict = None  # name -> factors, when the perturbation is given
 
 
-def _read_realism(top, control_period):
+def _datasheet_value(us, key, sound_speed):
+    """usbl.KEY, or its datasheet alternative (DATASHEET_KEYS) converted; both: refused."""
+    alt = next((a for a, (k, _) in DATASHEET_KEYS.items() if k == key), None)
+    if alt is None or not us.has(alt):
+        return us.get(key)
+    if us.has(key):
+        raise ScenarioError(f"usbl.{alt}: give either usbl.{alt} or usbl.{key} (the same noise "
+                            f"in other units: {key} = {alt} {DATASHEET_KEYS[alt][1]}), not both")
+    given = us.get(alt)
+    value = given / sound_speed if alt == "range_sigma_m" else given / SQRT2
+    f = FIELD[f"usbl.{key}"]
+    if value > f.high:
+        raise ScenarioError(f"usbl.{alt}: {given:g} makes usbl.{key} = {value:.6g} s, above "
+                            f"its limit {f.high:g} s; give at most {f.high * given / value:.6g}"
+                           f"{' m' if alt == 'range_sigma_m' else ' s'}")
+    return value
+
+
+def _read_realism(top, control_period, sound_speed=1500.0):
     se = top.sub("sensors")
     kw = dict(
         dvl_sigma=se.get("dvl_sigma_mps"),
@@ -692,8 +765,8 @@ def _read_realism(top, control_period):
                                 f"(>= 1) of simulation.control_period_s = {control_period:g} s, "
                                 f"got {ping:g} s")
     kw.update(
-        range_time_sigma=us.get("range_time_sigma_s"),
-        toa_sigma=us.get("toa_sigma_s"),
+        range_time_sigma=_datasheet_value(us, "range_time_sigma_s", sound_speed),
+        toa_sigma=_datasheet_value(us, "toa_sigma_s", sound_speed),
         ping_period=ping,
         latency=us.get("acoustic_latency"),
         dropout_probability=us.get("dropout_probability"),
@@ -766,7 +839,8 @@ def _read_random(sec, Vd, current):
     out = {}
     for key in list(sec.data):
         if key not in RANDOM_KEYS:
-            raise ScenarioError(f"random.{key}: unknown key; allowed: {', '.join(RANDOM_KEYS)}")
+            raise ScenarioError(f"random.{key}: unknown key{did_you_mean(key, RANDOM_KEYS)}; "
+                                f"allowed: {', '.join(RANDOM_KEYS)}")
     for key, n in RANDOM_KEYS.items():
         if not sec.has(key):
             continue
@@ -893,8 +967,10 @@ def _read_vehicle(sec, base_dir):
             raise ScenarioError(f"{where}: [model] must be a table")
         for key in data.get("model", {}):
             if f"vehicle.{key}" not in FIELD or key in ("preset", "file", "ballast"):
-                raise ScenarioError(f"{where}: [model].{key} is not a vehicle key; allowed: "
-                                    f"{', '.join(_MODEL_KEYS + tuple(_SUMS))}")
+                allowed = _MODEL_KEYS + tuple(_SUMS) + tuple(p for v in _SUMS.values() for p in v)
+                raise ScenarioError(f"{where}: [model].{key} is not a vehicle key"
+                                    f"{did_you_mean(key, allowed)}; allowed: "
+                                    f"{', '.join(allowed)}")
         base.update(data.get("model", {}))
         base.update({k: v for k, v in data.get("actuators", {}).items() if k in _ACTUATOR_KEYS})
         name = data.get("name", preset or Path(vfile).stem)
@@ -1041,7 +1117,8 @@ def _check_modes(data, mode, dt):
 def _build(data, default_name, base_dir="."):
     unknown = sorted(set(data) - {"name", "description", *SECTIONS})
     if unknown:
-        raise ScenarioError(f"{unknown[0]}: unknown key at top level; allowed: name, "
+        hint = did_you_mean(unknown[0], ("name", "description", *SECTIONS))
+        raise ScenarioError(f"{unknown[0]}: unknown key at top level{hint}; allowed: name, "
                             f"description, {', '.join(SECTIONS)}")
     top = _Section(data, "")
     name = top.get("name") or default_name or "scenario"
@@ -1142,7 +1219,7 @@ def _build(data, default_name, base_dir="."):
     stop_confirmations = sim.get("stop_confirmations")
     sim.finish()
     baseline = read_baseline(top, law, mode, vehicle, Vd, control_period, ScenarioError)
-    realism = _read_realism(top, control_period)
+    realism = _read_realism(top, control_period, array.sound_speed_mps)
     if realism.saturation and not (np.isfinite(vehicle.max_force_N)
                                    and np.all(np.isfinite(vehicle.max_torque_Nm))):
         raise ScenarioError("actuators.saturation: the vehicle has no finite max_force_N / "
