@@ -2,8 +2,6 @@
 
 from pathlib import Path
 
-from ..scenario import ScenarioError, load_scenario
-
 COMMANDS = ("export", "replay")
 
 
@@ -38,6 +36,8 @@ def _bag_errors():
 
 def dispatch(args):
     """Run ``args.command`` (one of COMMANDS); bad input is a ScenarioError (exit 2)."""
+    from ..scenario import ScenarioError  # here, not at import: `usbl-homing --version` stays fast
+
     try:
         errors = _bag_errors()
         if args.command == "export":
@@ -59,6 +59,7 @@ def _export(args):
 
 
 def _replay(args):
+    from ..scenario import ScenarioError, load_scenario
     from .replay import read_topics, replay, write_replay
 
     if not Path(args.bag).exists():
