@@ -13,6 +13,7 @@ scipy (the paired tests) is the optional extra ``compare``.
 
 import copy
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -156,8 +157,8 @@ def run_compare(scenario, laws, runs, seed=0, workers=None, scheduler=None, samp
         law_dir = None if out_dir is None else Path(out_dir) / "campaigns" / law
         if law_dir is not None:
             law_dir.parent.mkdir(parents=True, exist_ok=True)
-        if progress:
-            print(f"{law}:", flush=True)
+        if progress:  # the label of the progress bar below it, on stderr with the bar
+            print(f"usbl-homing: compare: law {law}", file=sys.stderr, flush=True)
         res = run_campaign(sources[law], runs, seed=seed, workers=workers, scheduler=scheduler,
                            sample=sample, progress=progress, out_dir=law_dir,
                            resume=resume and law_dir is not None and law_dir.exists(),
