@@ -429,6 +429,9 @@ def _cmd_campaign(args):
                            resume=args.resume)
     except CampaignStopped as exc:
         print(f"usbl-homing: campaign stopped: {exc} -> {args.out}", file=sys.stderr)
+        if getattr(args, "json", False):
+            _print_json({"command": "campaign", "exit_code": 1, "state": "stopped",
+                         "error": str(exc), "out": str(args.out), "files": _files(args.out)})
         return 1
     write_campaign(args.out, res, plots=not args.no_plots)
     return _report_campaign(args, res)

@@ -144,8 +144,8 @@ class Hull:
 def default_hull(length, diameter, nose_m=None, tail_m=None):
     """The Myring hull used when only length and diameter are known: a nose 1.0 D long
     (n = 2), a tail 2.83 D long closing at 25°: the proportions of the REMUS 100 hull
-    ([P] Table 2.1: nose 0.191 m, tail 0.541 m, d = 0.191 m, θ = 0.436 rad; its nose and tail
-    truncations, 1.7 cm and 3.7 cm, are not modelled). A hull shorter than 3.83 D gets its
+    ([P]'s Myring parameters: nose 0.191 m, tail 0.541 m, d = 0.191 m, θ = 0.436 rad; its nose
+    and tail truncations, 1.7 cm and 3.7 cm, are not modelled). A hull shorter than 3.83 D gets its
     nose and tail scaled into its length."""
     a = diameter if nose_m is None else nose_m
     c = 2.83 * diameter if tail_m is None else tail_m
@@ -174,7 +174,8 @@ class Fins:
 
 
 def default_fins(length, diameter):
-    """Fins scaled from REMUS 100 ([P]: S_fin = 6.65e-3 m² = 0.0262 l d, centre of pressure
+    """Fins scaled from REMUS 100 ([P], as reimplemented in the Ariza script that
+    docs/vehicles.md cites: S_fin = 6.65e-3 m² = 0.0262 l d, centre of pressure
     at 0.939 l from the nose (x_fin = -0.638 m from the CB at 0.611 m), chord 0.074 m =
     0.0556 l, tip radius 0.131 m = 1.37 d/2, AR_e = 2.21; 20° limit as [MSS-remus])."""
     return Fins(area_m2=0.0262 * length * diameter, x_from_nose_m=0.939 * length,
