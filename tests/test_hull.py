@@ -86,13 +86,17 @@ def prestero():
             "M_uu_ds": fins["M_uu_ds"], "Ixx": full["inertia_kgm2"][0],
             "Iyy": full["inertia_kgm2"][1],
             # the fin-lift part of M_uq (Table C.10): the preset's M_q / U
-            "M_uq_fin": -tomllib.loads(vehicle_text("remus100"))["model"]["linear_damping"][4] / 2}
+            "M_uq_fin": -tomllib.loads(vehicle_text("remus100"))["model"]["linear_damping"][4] / 2,
+            # the combined coefficients (lift with the added-mass terms, as [P] lists them)
+            "Z_qdot": am["Z_qdot"], "M_uw": dv["M_uw"], "N_uv": dv["N_uv"], "Y_ur": dv["Y_ur"],
+            "M_uq": dv["M_uq"]}
 
 
 # tolerances for what the method should get right (docs/vehicles.md gives the reasons)
 TOLERANCE = {"X_udot": 0.05, "Y_vdot": 0.10, "M_qdot": 0.10, "N_rdot": 0.10, "Z_w|w|": 0.10,
              "Iyy": 0.15, "X_u|u|": 0.25, "Y_uv": 0.20, "Y_uu_dr": 0.20, "M_uu_ds": 0.20,
-             "M_uq_fin": 0.20}
+             "M_uq_fin": 0.20, "Z_qdot": 0.25, "M_uw": 0.20, "N_uv": 0.20, "Y_ur": 0.20,
+             "M_uq": 0.20}
 NOT_ASSERTED = ("K_pdot", "K_p|p|", "M_q|q|", "N_r|r|", "Ixx")
 
 
@@ -189,3 +193,26 @@ def test_spheroid_option_writes_lamb_added_mass(tmp_path):
     lamb = hull.spheroid_added_mass(1.33, 0.191, 1025.0)
     np.testing.assert_allclose(data["model"]["added_mass_kg"],
                                [-lamb["X_udot"], -lamb["Y_vdot"], -lamb["Z_wdot"]], rtol=1e-4)
+
+
+def test_full_tables_load_with_fins(tmp_path):
+    """The file's [full] tables make the full plant with fins; the fin and lift terms have
+    the signs of Prestero's REMUS table (a tail fin: N_uu_dr, M_uu_ds < 0; lift M_uw < 0)."""
+    out = tmp_path / "f.toml"
+    assert main(["-q", "vehicle", "--length", "1.33", "--diameter", "0.191", "--mass", "30.48",
+                 "--out", str(out)]) == 0
+    data = tomllib.loads(preset_text("paper-3"))
+    data["vehicle"] = {"file": str(out)}
+    data["plant"] = {"model": "full"}
+    data["actuators"]["model"] = "fins"
+    data["uncertainty"]["fraction"] = 0.0
+    sc = load_scenario(data)
+    assert sc.plant.model == "full" and sc.plant.actuators == "fins"
+    full = tomllib.loads(out.read_text())["full"]
+    ref = tomllib.loads(vehicle_text("remus100"))["full"]
+    for key in ("Y_uu_dr", "N_uu_dr", "Z_uu_ds", "M_uu_ds"):
+        assert np.sign(full["fins"]["coefficients"][key]) == np.sign(
+            ref["fins"]["coefficients"][key])
+    assert full["derivatives"]["M_uw"] < 0 < full["derivatives"]["N_uv"]  # lift only: stabilising
+    M = sc.plant.full.M_RB + sc.plant.full.M_A
+    assert np.all(np.linalg.eigvalsh(M) > 0)

@@ -98,7 +98,7 @@ def _add_global_options(sub):
 
 
 class _VersionAction(argparse.Action):
-    """--version, looked up only when asked (importlib.metadata costs ~30 ms)."""
+    """--version, looked up only when asked (importing importlib.metadata takes about 0.1 s)."""
 
     def __init__(self, option_strings, dest, **kwargs):
         super().__init__(option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,

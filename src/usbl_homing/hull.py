@@ -87,7 +87,8 @@ def spheroid_added_mass(length, diameter, rho):
     m_f = 4.0 / 3.0 * math.pi * rho * a * b * b
     I_f = 4.0 / 15.0 * math.pi * rho * a * b * b * (a * a + b * b)
     return {"X_udot": -k1 * m_f, "Y_vdot": -k2 * m_f, "Z_wdot": -k2 * m_f, "K_pdot": 0.0,
-            "M_qdot": -kp * I_f, "N_rdot": -kp * I_f, "k1": k1, "k2": k2, "k_prime": kp,
+            "M_qdot": -kp * I_f, "N_rdot": -kp * I_f, "Z_qdot": 0.0, "M_wdot": 0.0,
+            "Y_rdot": 0.0, "N_vdot": 0.0, "k1": k1, "k2": k2, "k_prime": kp,
             "displaced_mass": m_f}
 
 
@@ -211,8 +212,10 @@ def strip_added_mass(hull, rho, fins=None):
     sph = spheroid_added_mass(hull.length_m, hull.diameter_m, rho)
     Yv = -_trapezoid(ma, xi)
     Mq = -_trapezoid(x * x * ma, xi)
+    Zq = _trapezoid(x * ma, xi)  # Z_qdot = M_wdot = ∫ x m_a dx, Y_rdot = N_vdot = -∫ x m_a dx
     return {"X_udot": sph["X_udot"], "Y_vdot": Yv, "Z_wdot": Yv, "K_pdot": kp,
-            "M_qdot": Mq, "N_rdot": Mq, "k1": sph["k1"], "displaced_mass": sph["displaced_mass"]}
+            "M_qdot": Mq, "N_rdot": Mq, "Z_qdot": Zq, "M_wdot": Zq, "Y_rdot": -Zq,
+            "N_vdot": -Zq, "k1": sph["k1"], "displaced_mass": sph["displaced_mass"]}
 
 
 def rigid_body_inertia(hull, mass):
@@ -273,6 +276,11 @@ def body_lift(hull, rho):
     (x 180/π per radian)."""
     c = 0.003 * hull.length_m / hull.diameter_m * 180.0 / math.pi
     return -0.5 * rho * hull.diameter_m ** 2 * c, c
+
+
+def body_lift_centre(hull):
+    """[P] after [H]: the body lift acts at 0.65 l from the nose; x_cp from the CB (m)."""
+    return hull.centre_of_buoyancy() - 0.65 * hull.length_m
 
 
 def fin_coefficients(hull, rho, fins):
@@ -338,8 +346,11 @@ def estimate(length, diameter, mass, speed=2.0, rho=1025.0, hull=None, fins=None
                                      "R⁴/a_fin²) (fin chord) [P] strip theory")
         n["M_qdot"] = n["N_rdot"] = "-∫ x² m_a dx about the CB [P] strip theory"
         n["K_pdot"] = "-(2/π) ρ a_fin⁴ c_fin (the cruciform fins) [P]"
-    for k in ("X_udot", "Y_vdot", "Z_wdot", "K_pdot", "M_qdot", "N_rdot"):
+    for k in ("X_udot", "Y_vdot", "Z_wdot", "K_pdot", "M_qdot", "N_rdot", "Z_qdot", "M_wdot",
+              "Y_rdot", "N_vdot"):
         v[k] = am[k]
+    n["Z_qdot"] = n["M_wdot"] = "∫ x m_a dx (strips; 0 for the spheroid)"
+    n["Y_rdot"] = n["N_vdot"] = "-∫ x m_a dx (strips; 0 for the spheroid)"
     Ixx, Iyy, Izz = rigid_body_inertia(hull, mass)
     v["Ixx"], v["Iyy"], v["Izz"] = Ixx, Iyy, Izz
     n["Ixx"] = n["Iyy"] = n["Izz"] = (f"the mass spread uniformly over the hull volume "
@@ -360,6 +371,18 @@ def estimate(length, diameter, mass, speed=2.0, rho=1025.0, hull=None, fins=None
     v["Y_uv_body"] = ybody
     n["Y_uv_body"] = f"-½ρ d² C_ydβ, C_ydβ = 0.003 (l/d) per deg = {cyb:.4f}/rad [P, H]"
     v["Y_uv"] = ybody + fc["Y_uv_fin"]
+    xcp, xf = body_lift_centre(hull), fc["x_fin"]
+    v["x_cp"] = xcp
+    # lift moments (without the Munk moment, which C_A adds): M = -x F_z, N = x F_y
+    v["M_uw_lift"] = -xcp * ybody - xf * fc["Y_uv_fin"]
+    v["N_uv_lift"] = xcp * ybody + xf * fc["Y_uv_fin"]
+    v["Y_ur_fin"] = xf * fc["Y_uv_fin"]  # the fin sees v + x_fin r
+    v["Z_uq_fin"] = -xf * fc["Y_uv_fin"]  # and w - x_fin q
+    # Prestero's combined coefficients: these plus the added-mass (Munk, Coriolis) terms
+    v["M_uw"] = v["M_uw_lift"] - (v["Z_wdot"] - v["X_udot"])
+    v["N_uv"] = v["N_uv_lift"] - (v["X_udot"] - v["Y_vdot"])
+    v["Y_ur"] = v["Y_ur_fin"] + v["X_udot"]
+    v["M_uq"] = fc["M_uq_fin"] - v["Z_qdot"]
     n["Y_uv"] = "Y_uv,body + Y_uv,fin (= -½ρ C_Lα S_fin): body and fin lift [P]"
     n["C_Lalpha"] = f"[1/(2·0.9π) + 1/(π AR_e)]⁻¹, AR_e = {fins.aspect_ratio:g} [P]"
     n["x_fin"] = "ξ_B - ξ_fin: the fins' centre of pressure from the CB (negative aft)"
@@ -498,4 +521,74 @@ def vehicle_toml(est, name="my-auv", command=""):
     w(f'basis = "thrust: drag at {v["top_speed"]:g} m/s; pitch/yaw: fin moment at '
       f'{f.max_angle_deg:g} deg and U = {U:g} m/s; roll: differential stern planes times the '
       f'hull radius (estimates)"')
+    L += _full_toml(est)
     return "\n".join(L) + "\n"
+
+
+def _full_toml(est):
+    """The [full] tables (plant.model = "full", actuators.model = "fins"): the same estimates
+    as signed SI derivatives about the CB. The derivatives hold lift and drag only, so the
+    plant adds the added-mass Coriolis and Munk terms from M_A (added_mass_coriolis = true)."""
+    v, i = est.values, est.inputs
+    f, d = i["fins"], i["diameter_m"]
+    L = []
+    w = L.append
+    w("")
+    w("# " + "-" * 93)
+    w("# The complete 6-DOF model (plant.model = \"full\"), from the same estimates, signed, SI,")
+    w("# about the CB. Lift and drag only: the plant adds the added-mass Coriolis and Munk terms")
+    w("# from M_A (added_mass_coriolis = true). docs/vehicles.md, \"Full model\".")
+    w("[full]")
+    w('citation = "usbl-homing vehicle (usbl_homing.hull): estimates from the hull, see [model]"')
+    w('units = "SI"')
+    w(f"gravity_mps2 = {G}")
+    w(f"weight_N = {_g(v['weight_N'])!r}                # m g")
+    w(f"buoyancy_N = {_g(v['weight_N'])!r}              # = W, as in [model]")
+    w(f"inertia_kgm2 = {_vec([v['Ixx'], v['Iyy'], v['Izz']])}   # uniform density (ASSUMED), "
+      "about the CB")
+    w("products_of_inertia_kgm2 = [0.0, 0.0, 0.0]          # a solid of revolution")
+    w(f"center_of_gravity_m = {_vec([0.0, 0.0, i['cg_below_cb_m']])}   # z_G ASSUMED, as [model]")
+    w("center_of_buoyancy_m = [0.0, 0.0, 0.0]              # origin at the CB")
+    w("added_mass_coriolis = true")
+    w("")
+    w("[full.added_mass]                  # as [model]; the cross terms by strips, ∫ x m_a dx")
+    for k in ("X_udot", "Y_vdot", "Z_wdot", "K_pdot", "M_qdot", "N_rdot", "Y_rdot", "N_vdot",
+              "Z_qdot", "M_wdot"):
+        w(f"{k} = {_g(v[k])!r}")
+    w("")
+    w("[full.derivatives]                 # kg/m, kg/rad, kg m/rad, kg m^2/rad^2 (as [P])")
+    w(f"X_u = {_g(-v['linear_damping'][0])!r}                 # -X_u of [model] (ASSUMED recipe)")
+    w(f"\"X_u|u|\" = {_g(v['X_u|u|'])!r}             # axial drag, [model]")
+    for k in ("Y_v|v|", "Z_w|w|", "M_q|q|", "N_r|r|", "K_p|p|"):
+        w(f"\"{k}\" = {_g(v[k])!r}           # cross-flow drag, [model]")
+    w(f"K_p = {_g(-v['linear_damping'][3])!r}                 # -K_p of [model] (ASSUMED recipe)")
+    w(f"Y_uv = {_g(v['Y_uv'])!r}                # body + fin lift, [model]")
+    w(f"Z_uw = {_g(v['Y_uv'])!r}")
+    w(f"M_uw = {_g(v['M_uw_lift'])!r}           # -x_cp Z_uw,body - x_fin Z_uw,fin; body lift at "
+      f"x_cp = 0.65 l from the nose ({v['x_cp']:.4g} m) [P, H]")
+    w(f"N_uv = {_g(v['N_uv_lift'])!r}           # x_cp Y_uv,body + x_fin Y_uv,fin")
+    w(f"Y_ur = {_g(v['Y_ur_fin'])!r}            # x_fin Y_uv,fin: the fins see v + x_fin r")
+    w(f"Z_uq = {_g(v['Z_uq_fin'])!r}            # -x_fin Z_uw,fin: and w - x_fin q")
+    w(f"M_uq = {_g(v['M_uq_fin'])!r}            # x_fin^2 Z_uw,fin, [model]")
+    w(f"N_ur = {_g(v['M_uq_fin'])!r}            # x_fin^2 Y_uv,fin")
+    w("# (the quadratic cross terms Y_r|r|, Z_q|q|, M_w|w|, N_v|v| of a fore-aft asymmetric hull are")
+    w("#  left out: they are small for a torpedo, 0.6-3 in [P]'s REMUS table)")
+    w("")
+    w("[full.fins]")
+    w(f"max_angle_deg = {_g(f.max_angle_deg)!r}")
+    w("max_rate_degps = 30.0              # ASSUMED, as the presets")
+    w("pitch_gang = 0.0                   # stern planes only")
+    w("")
+    w("[full.fins.coefficients]           # channels r rudder, s stern planes, d roll")
+    w(f"Y_uu_dr = {_g(v['Y_uu_dr'])!r}            # ½ρ C_Lα S_fin [P]")
+    w(f"N_uu_dr = {_g(v['N_uu_dr'])!r}            # x_fin Y_uu_dr")
+    w(f"Z_uu_ds = {_g(v['Z_uu_ds'])!r}")
+    w(f"M_uu_ds = {_g(v['M_uu_ds'])!r}            # -x_fin Z_uu_ds")
+    w(f"K_uu_dd = {_g(abs(v['Z_uu_ds']) * d / 2)!r}            # ASSUMED: |Z_uu_ds| x d/2, "
+      "stern planes differential (as max_torque_Nm[0])")
+    w("")
+    w("[full.propeller]")
+    w('model = "thrust"')
+    w(f"max_thrust_N = {_g(v['max_force_N'])!r}         # as [actuators] max_force_N")
+    w("torque_per_thrust_m = 0.0          # ASSUMED: no propeller roll torque (REMUS 100: -0.14 m)")
+    return L
