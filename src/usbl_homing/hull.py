@@ -491,7 +491,8 @@ def vehicle_toml(est, name="my-auv", command=""):
       "M_qdot, N_rdot] above")
     lin, quad = v["linear_damping"], v["quadratic_damping"]
     w("# [X_u, Y_v, Z_w, K_p, M_q, N_r], N s/m and N m s/rad, at U (lift terms scale with u)")
-    w(f"# X_u = (m_u/20 s) exp(-3U) = {lin[0]:.4g}      (ASSUMED: [MSS-remus] recipe, as the presets)")
+    w(f"# X_u = (m_u/20 s) exp(-3U) = {lin[0]:.4g}   (ASSUMED: [MSS-remus] recipe, as the "
+      "presets)")
     w(f"# Y_v = Z_w = -Y_uv U, Y_uv = {v['Y_uv']:.4g} kg/m = body {v['Y_uv_body']:.4g} "
       f"({n['Y_uv_body']}) + fins {v['Y_uv_fin']:.4g} ({n['Y_uv_fin']})")
     w(f"# K_p = 2 zeta omega Jxx, zeta = 0.3, omega = sqrt(W z_G/Jxx) = {v['omega_roll']:.4g} "
@@ -571,8 +572,8 @@ def _full_toml(est):
     w(f"Z_uq = {_g(v['Z_uq_fin'])!r}            # -x_fin Z_uw,fin: and w - x_fin q")
     w(f"M_uq = {_g(v['M_uq_fin'])!r}            # x_fin^2 Z_uw,fin, [model]")
     w(f"N_ur = {_g(v['M_uq_fin'])!r}            # x_fin^2 Y_uv,fin")
-    w("# (the quadratic cross terms Y_r|r|, Z_q|q|, M_w|w|, N_v|v| of a fore-aft asymmetric hull are")
-    w("#  left out: they are small for a torpedo, 0.6-3 in [P]'s REMUS table)")
+    w("# (the quadratic cross terms Y_r|r|, Z_q|q|, M_w|w|, N_v|v| of a fore-aft asymmetric")
+    w("#  hull are left out: they are small for a torpedo, 0.6-3 in [P]'s REMUS table)")
     w("")
     w("[full.fins]")
     w(f"max_angle_deg = {_g(f.max_angle_deg)!r}")
