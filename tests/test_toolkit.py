@@ -61,6 +61,6 @@ def test_paper_runs_every_simulation_of_the_paper(tmp_path, capsys):
     status = {n: json.loads((tmp_path / "p" / n / "summary.json").read_text())["status"]
               for n in ("paper-1", "paper-2", "paper-3")}
     assert status == {"paper-1": "arrived", "paper-2": "arrived", "paper-3": "stopped-short"}
-    assert code == 1  # the worst of the three: paper-3 stops short (docs/campaigns.md)
+    assert code == 0  # each ran to its documented outcome (docs/outputs.md, "Scripting")
     assert (tmp_path / "p" / "paper-2" / "observer.png").exists()
-    assert out.count("\n") == 3
+    assert out.count("\n") == 4  # a line per simulation and the verdict line
