@@ -680,23 +680,50 @@ def chi2_cdf(x, dof):
 
 
 def chi2_quantile(prob, dof):
-    """The ``prob`` quantile of χ²(dof), by bisection on chi2_cdf (to 1e-12 relative)."""
+    """The ``prob`` quantile of χ²(dof): Newton's method on chi2_cdf from the
+    Wilson-Hilferty guess, kept inside a bisection bracket (to 1e-13 relative)."""
     if not 0.0 < prob < 1.0:
         raise ValueError(f"prob: must be in (0, 1), got {prob!r}; e.g. 0.999")
     if not dof > 0:
         raise ValueError(f"dof: must be > 0, got {dof!r}")
-    lo, hi = 0.0, max(1.0, 2.0 * dof)
-    while chi2_cdf(hi, dof) < prob:
-        hi *= 2.0
+    k = float(dof)
+    lo, hi = 0.0, max(1.0, 2.0 * k)
+    while chi2_cdf(hi, k) < prob:
+        lo, hi = hi, 2.0 * hi
+    z = math.sqrt(2.0) * _erfinv(2.0 * prob - 1.0)
+    x = k * (1.0 - 2.0 / (9.0 * k) + z * math.sqrt(2.0 / (9.0 * k))) ** 3
+    if not lo < x < hi:
+        x = 0.5 * (lo + hi)
+    half = 0.5 * k
     for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if chi2_cdf(mid, dof) < prob:
-            lo = mid
+        f = chi2_cdf(x, k) - prob
+        if f < 0.0:
+            lo = x
         else:
-            hi = mid
-        if hi - lo <= 1e-12 * hi:
+            hi = x
+        pdf = math.exp((half - 1.0) * math.log(x) - 0.5 * x - half * math.log(2.0)
+                       - math.lgamma(half))
+        step = f / pdf if pdf > 0.0 else 0.0
+        xn = x - step
+        if not lo < xn < hi:
+            xn = 0.5 * (lo + hi)
+        if abs(xn - x) <= 1e-13 * x or hi - lo <= 1e-13 * hi:
+            return xn
+        x = xn
+    return x
+
+
+def _erfinv(y):
+    """erf⁻¹(y) for |y| < 1: a bracketed Newton iteration on math.erf (a starting value
+    only: chi2_quantile refines its own result)."""
+    x = 0.0
+    for _ in range(100):
+        err = math.erf(x) - y
+        if abs(err) < 1e-15:
             break
-    return 0.5 * (lo + hi)
+        x -= err / (2.0 / math.sqrt(math.pi) * math.exp(-x * x))
+        x = max(min(x, 6.0), -6.0)
+    return x
 
 
 def chi2_mean_interval(dof, n_samples, level=0.95):
