@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from usbl_homing import navigation as nav
 from usbl_homing.rotations import skew
 from usbl_homing.sensors import direction_covariance
-from usbl_homing.usbl import ReceiverArray, hemisphere17
+from usbl_homing.usbl import ReceiverArray, hemisphere17, measure
 
 ARRAY = ReceiverArray(hemisphere17(0.2))
 SIG_V, SIG_W, SIG_T, SIG_R = 0.01, np.deg2rad(0.1), 1e-6, 1.5  # paper-3's sensors
@@ -370,3 +370,34 @@ def test_bad_settings_name_the_field(field, value):
     kw[field] = value
     with pytest.raises(ValueError, match=f"^{field}:"):
         nav.NavigationSettings(**kw)
+
+
+@pytest.mark.parametrize("mode", ["kalman", "tight"])
+@pytest.mark.parametrize("model", ["plane-wave", "spherical"])
+def test_a_lever_arm_is_handled(mode, model):
+    """An array 1.2 m ahead of and 0.3 m below the body origin: noise-free fixes made as the
+    package makes them (usbl.measure from the body-frame position, then eqs. 4 and 24 with
+    the lever arm) bring both filters to the truth within 5 cm (the tight filter told the
+    array sits at the origin ends 1.29 m off: a scratch run)."""
+    from usbl_homing.usbl import estimate_position, times_of_arrival
+    arr = ReceiverArray(hemisphere17(0.2), mount_m=[1.2, 0.0, 0.3], measurement_model=model)
+    ua = arr.arrays()
+    X, U = _ned_truth(300, T, seed=9)
+    s = nav.NavigationSettings(mode, SIG_V, SIG_W, T, SIG_T, SIG_R)
+    f = nav.NavigationFilter(s, arr, X[0] + np.array([2.0, -2.0, 1.0, 0.2, 0.0, 0.0]),
+                             np.diag([4.0] * 3 + [0.04] * 3))
+    for k in range(301):
+        e_a = X[k, :3] - arr.mount_m
+        if mode == "kalman":
+            delta, rho_a = measure(X[k, :3], ua)
+            f.update(estimate_position(delta, rho_a, ua)[0])
+        else:
+            if model == "plane-wave":
+                t = -(arr.receivers_m @ (e_a / np.linalg.norm(e_a))) / arr.sound_speed_mps
+            else:
+                t = times_of_arrival(e_a, ua)
+            f.update((t, np.linalg.norm(e_a)))
+        if k < 300:
+            f.predict(U[k, :3], U[k, 3:6], T)
+    assert np.linalg.norm(f.x[:3] - X[-1, :3]) < 0.05
+    assert f.status[nav.S_ACCEPTED] == 301
