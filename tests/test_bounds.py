@@ -172,7 +172,6 @@ def filters_against_pcrb(rho, n_seeds=200, K=600, seed=7):
     X, U = circling_truth(rho, 30.0, K)
     arr = array("plane-wave")
     ua = arr.arrays()
-    C = nav.toa_contrast(arr.n_receivers)
     Cd = direction_covariance(arr, SIG_T)
     q = (SIG_V ** 2 * T, SIG_W ** 2 * T, 0.0)
     P0 = np.diag([4.0] * 3 + [0.04] * 3)
@@ -195,8 +194,8 @@ def filters_against_pcrb(rho, n_seeds=200, K=600, seed=7):
         g = times @ ua.GB.T  # eq. (4) from the times, then (24)
         E = rho_m[:, None] * g / np.linalg.norm(g, axis=1)[:, None]
         x0 = X[0] + L0 @ rng.standard_normal(6)
-        XT, PT, NT, _ = nav.run_tight_track(x0, P0, Um, have, times, rho_m, ua, C, SIG_T,
-                                            SIG_R, *q, 0.0, 0)
+        XT, PT, NT, _ = nav.run_tight_track(x0, P0, Um, have, times, rho_m, ua, SIG_T, SIG_R,
+                                            *q, 0.0, 0)
         XL, _, NL, _ = nav.run_fix_track(x0, P0, Um, have, E, ua.mount, Cd, SIG_R, *q, 0.0, 0)
         se_t += np.sum((XT[:, :3] - X[:, :3]) ** 2, axis=1)
         se_l += np.sum((XL[:, :3] - X[:, :3]) ** 2, axis=1)

@@ -353,13 +353,6 @@ def test_chi2_quantile_against_scipy():
     assert (lo, hi) == pytest.approx((chi2.ppf(0.025, 600) / 100, chi2.ppf(0.975, 600) / 100))
 
 
-def test_toa_contrast_is_orthonormal_and_blind_to_a_common_offset():
-    C = nav.toa_contrast(17)
-    assert C.shape == (17, 16)
-    assert np.allclose(C.T @ C, np.eye(16), atol=1e-12)
-    assert np.allclose(C.T @ np.ones(17), 0.0, atol=1e-12)
-
-
 @pytest.mark.parametrize("field, value", [("dvl_sigma", -0.01), ("toa_sigma", 0.0),
                                           ("range_sigma", float("nan")),
                                           ("sample_period", 0.0), ("gate_probability", 1.0),
@@ -401,3 +394,56 @@ def test_a_lever_arm_is_handled(mode, model):
             f.predict(U[k, :3], U[k, 3:6], T)
     assert np.linalg.norm(f.x[:3] - X[-1, :3]) < 0.05
     assert f.status[nav.S_ACCEPTED] == 301
+
+
+@pytest.mark.parametrize("model", ["plane-wave", "spherical"])
+def test_the_tight_update_equals_all_tdoa_and_the_range_in_sequence(model):
+    """update_tight's 3-vector reduction against the textbook EKF written out in numpy: the
+    N-1 orthonormal contrasts of the times (white noise σ_t²; every TDOA's information) and
+    the range as N scalar updates in sequence, linearised at the prior; same x, P and NIS."""
+    arr = ReceiverArray(hemisphere17(0.2), mount_m=[0.5, 0.1, 0.2], measurement_model=model)
+    ua = arr.arrays()
+    rng = np.random.default_rng(12)
+    n = arr.n_receivers
+    U_, _, _ = np.linalg.svd(np.eye(n) - 1.0 / n)
+    C = U_[:, :n - 1]  # Cᵀ C = I, Cᵀ 1 = 0
+    for rho in (8.0, 100.0, 500.0):
+        p_true = rho * np.array([0.8, -0.5, 0.33])
+        x = np.r_[p_true + rng.standard_normal(3), 0.2, -0.1, 0.0]
+        A = rng.standard_normal((6, 6))
+        P = A @ A.T * 0.3 + np.diag([2.0] * 3 + [0.05] * 3)
+        e_a = p_true - arr.mount_m
+        t_true = (np.linalg.norm(e_a - arr.receivers_m, axis=1) if model == "spherical"
+                  else -(arr.receivers_m @ (e_a / np.linalg.norm(e_a)))) / arr.sound_speed_mps
+        times = t_true + 0.003 + SIG_T * rng.standard_normal(n)  # a common offset too
+        rho_m = np.linalg.norm(e_a) + SIG_R * rng.standard_normal()
+        # numpy reference
+        ea_hat = x[:3] - arr.mount_m
+        r_hat = np.linalg.norm(ea_hat)
+        d_hat = ea_hat / r_hat
+        if model == "spherical":
+            g = ea_hat - arr.receivers_m
+            t_hat = np.linalg.norm(g, axis=1) / arr.sound_speed_mps
+            Jt = g / (np.linalg.norm(g, axis=1)[:, None] * arr.sound_speed_mps)
+        else:
+            t_hat = -(arr.receivers_m @ d_hat) / arr.sound_speed_mps
+            Jt = -(arr.receivers_m - np.outer(arr.receivers_m @ d_hat, d_hat)) / (
+                r_hat * arr.sound_speed_mps)
+        H = np.zeros((n, 6))
+        H[:n - 1, :3] = C.T @ Jt
+        H[n - 1, :3] = d_hat
+        nu0 = np.r_[C.T @ (times - t_hat), rho_m - r_hat]
+        r = np.r_[[SIG_T ** 2] * (n - 1), SIG_R ** 2]
+        xs, Ps, nis = x.copy(), P.copy(), 0.0
+        for k in range(n):
+            nu = nu0[k] - H[k] @ (xs - x)
+            s = H[k] @ Ps @ H[k] + r[k]
+            Kk = Ps @ H[k] / s
+            nis += nu * nu / s
+            xs = xs + Kk * nu
+            Ps = Ps - np.outer(Kk, H[k] @ Ps)
+        xt, Pt, status = x.copy(), P.copy(), nav.new_status()
+        ok, nis_t = nav.update_tight(xt, Pt, times, rho_m, ua, SIG_T, SIG_R, 0.0, 0, status)
+        assert ok and nis_t == pytest.approx(nis, rel=1e-7)
+        assert np.allclose(xt, xs, rtol=0, atol=1e-9 * max(1.0, rho))
+        assert np.allclose(Pt, 0.5 * (Ps + Ps.T), rtol=1e-7, atol=1e-12)

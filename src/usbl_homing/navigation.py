@@ -15,10 +15,11 @@ driven by the measured ω (gyro) and v_r (DVL water track): linear in x, time-va
   R = ρ_a² Pd C_d Pd + σ_ρ² d_a d_aᵀ (Pd = I - d_a d_aᵀ; C_d the covariance of the
   unnormalised direction G Δ of eq. (4) from the TOA noise; σ_ρ the range noise); a linear
   Kalman update;
-- ``tight``: y = [Cᵀ t, ρ_a], the receivers' times of arrival t (N) as N-1 orthonormal
-  contrasts (Cᵀ 1 = 0, so any common offset cancels, as in every TDOA: the same
-  information as the N(N-1)/2 TDOA of eq. 3) and the range from the array centre; an EKF
-  through the array's own measurement model (usbl.times_into), scalar updates in sequence.
+- ``tight``: y = [t, ρ_a], the receivers' times of arrival t (N, used through their
+  differences: any common offset cancels, as in every TDOA of eq. 3) and the range from the
+  array centre, through the array's own measurement model (usbl.times_into); an EKF,
+  linearised at the prior, the N times and the range reduced exactly to their sufficient
+  3-vector (update_tight).
 
 Everything the control step calls is a compiled function over float64 arrays, the state in
 arrays (x (6,), P (6,6), a status vector, a ring buffer of past steps), nothing else held;
@@ -74,7 +75,7 @@ def rotation_blocks(omega, dt):
     """E = exp(-S(ω) h) and Γ = ∫₀ʰ exp(-S(ω) s) ds (3x3 arrays) for h = ``dt``:
     E = I - a S + b S², Γ = h I - b S + c S² with θ = |ω| h,
     a = sin θ / |ω|, b = (1 - cos θ)/|ω|², c = (h - sin θ/|ω|)/|ω|² (Taylor series below
-    θ = 1e-3, so ω = 0 is exact)."""
+    θ = 1e-3, so ω = 0 is exact), and S² = ω ωᵀ - |ω|² I."""
     w0, w1, w2 = omega[0], omega[1], omega[2]
     wn2 = w0 * w0 + w1 * w1 + w2 * w2
     wn = np.sqrt(wn2)
@@ -89,21 +90,29 @@ def rotation_blocks(omega, dt):
         a = np.sin(th) / wn
         b = (1.0 - np.cos(th)) / wn2
         c = (h - np.sin(th) / wn) / wn2
-    S = np.zeros((3, 3))
-    S[0, 1], S[0, 2], S[1, 0] = -w2, w1, w2
-    S[1, 2], S[2, 0], S[2, 1] = -w0, -w1, w0
-    S2 = np.zeros((3, 3))
-    for i in range(3):
-        for j in range(3):
-            S2[i, j] = S[i, 0] * S[0, j] + S[i, 1] * S[1, j] + S[i, 2] * S[2, j]
+    w = (w0, w1, w2)
     E = np.empty((3, 3))
     G = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
             eye = 1.0 if i == j else 0.0
-            E[i, j] = eye - a * S[i, j] + b * S2[i, j]
-            G[i, j] = h * eye - b * S[i, j] + c * S2[i, j]
+            sij = _skew_entry(w, i, j)
+            s2 = w[i] * w[j] - wn2 * eye
+            E[i, j] = eye - a * sij + b * s2
+            G[i, j] = h * eye - b * sij + c * s2
     return E, G
+
+
+@njit
+def _skew_entry(w, i, j):
+    """S(w)[i, j] (S(w) y = w × y)."""
+    if i == j:
+        return 0.0
+    if i == 0:
+        return -w[2] if j == 1 else w[1]
+    if i == 1:
+        return w[2] if j == 0 else -w[0]
+    return -w[1] if j == 0 else w[0]
 
 
 @njit
@@ -120,11 +129,10 @@ def transition(omega, dt):
 
 
 @njit
-def process_noise(x, omega, dt, q_v, q_w, q_c):
-    """Q(h) (6x6) of one step from state ``x`` (the prior estimate) with ω held.
+def _add_process_noise(x, omega, dt, q_v, q_w, q_c, Q):
+    """Q += Q(h) of one step from state ``x`` (the prior estimate) with ω held.
     DVL: q_v h I on p (exact). Current walk: q_c [[h³/3 I, -h²/2 I], [-h²/2 I, h I]]
     (exact). Gyro: q_w h M Mᵀ with M = Φ(h/2) [-S(p); -S(v_c)] (midpoint rule)."""
-    Q = np.zeros((6, 6))
     h = dt
     for i in range(3):
         Q[i, i] += q_v * h + q_c * h * h * h / 3.0
@@ -133,29 +141,33 @@ def process_noise(x, omega, dt, q_v, q_w, q_c):
         Q[3 + i, 3 + i] += q_c * h
     if q_w > 0.0:
         E, _ = rotation_blocks(omega, 0.5 * h)
-        Sp = np.zeros((3, 3))
-        Sv = np.zeros((3, 3))
-        p = x[0:3]
-        v = x[3:6]
-        Sp[0, 1], Sp[0, 2], Sp[1, 0], Sp[1, 2], Sp[2, 0], Sp[2, 1] = \
-            p[2], -p[1], -p[2], p[0], p[1], -p[0]  # -S(p)
-        Sv[0, 1], Sv[0, 2], Sv[1, 0], Sv[1, 2], Sv[2, 0], Sv[2, 1] = \
-            v[2], -v[1], -v[2], v[0], v[1], -v[0]  # -S(v_c)
+        p = (x[0], x[1], x[2])
+        v = (x[3], x[4], x[5])
         # M = [[E, -h/2 E], [0, E]] [-S(p); -S(v_c)] = [E (-S(p) + h/2 S(v_c)); E (-S(v_c))]
-        M = np.zeros((6, 3))
+        M = np.empty((6, 3))
         for i in range(3):
             for j in range(3):
                 s0 = 0.0
                 s1 = 0.0
                 for k in range(3):
-                    s0 += E[i, k] * (Sp[k, j] - 0.5 * h * Sv[k, j])
-                    s1 += E[i, k] * Sv[k, j]
+                    sp = _skew_entry(p, k, j)
+                    sv = _skew_entry(v, k, j)
+                    s0 += E[i, k] * (-sp + 0.5 * h * sv)
+                    s1 -= E[i, k] * sv
                 M[i, j] = s0
                 M[3 + i, j] = s1
         for i in range(6):
             for j in range(6):
                 Q[i, j] += q_w * h * (M[i, 0] * M[j, 0] + M[i, 1] * M[j, 1]
                                       + M[i, 2] * M[j, 2])
+
+
+@njit
+def process_noise(x, omega, dt, q_v, q_w, q_c):
+    """Q(h) (6x6) of one step from state ``x`` (the prior estimate) with ω held
+    (``_add_process_noise``)."""
+    Q = np.zeros((6, 6))
+    _add_process_noise(x, omega, dt, q_v, q_w, q_c, Q)
     return Q
 
 
@@ -163,40 +175,48 @@ def process_noise(x, omega, dt, q_v, q_w, q_c):
 def predict(x, P, v_r, omega, dt, q_v, q_w, q_c):
     """Advance x and P (in place) over ``dt`` with v_r and ω held:
     x ← Φ x + [-Γ v_r; 0], P ← Φ P Φᵀ + Q (Q at the prior x). Φ and the input term are
-    exact for held inputs (see the module's docstring)."""
+    exact for held inputs (see the module's docstring). Φ P Φᵀ by blocks: with
+    P = [[A, B], [Bᵀ, C]], it is [[E M11 Eᵀ, E M12 Eᵀ], [., E C Eᵀ]] with
+    M11 = A - h (B + Bᵀ) + h² C and M12 = B - h C."""
     if dt <= 0.0:
         return
-    Q = process_noise(x, omega, dt, q_v, q_w, q_c)
-    E, G = rotation_blocks(omega, dt)
-    F = np.zeros((6, 6))
+    h = dt
+    E, G = rotation_blocks(omega, h)
+    Pn = np.zeros((6, 6))
+    _add_process_noise(x, omega, h, q_v, q_w, q_c, Pn)
+    M = np.empty((3, 3))
+    EM = np.empty((3, 3))
+    for blk in range(3):
+        for k in range(3):
+            for l in range(3):
+                if blk == 0:
+                    M[k, l] = (P[k, l] - h * (P[k, 3 + l] + P[3 + k, l])
+                               + h * h * P[3 + k, 3 + l])
+                elif blk == 1:
+                    M[k, l] = P[k, 3 + l] - h * P[3 + k, 3 + l]
+                else:
+                    M[k, l] = P[3 + k, 3 + l]
+        for i in range(3):
+            for l in range(3):
+                EM[i, l] = E[i, 0] * M[0, l] + E[i, 1] * M[1, l] + E[i, 2] * M[2, l]
+        r0 = 0 if blk < 2 else 3
+        c0 = 0 if blk == 0 else 3
+        for i in range(3):
+            for j in range(3):
+                Pn[r0 + i, c0 + j] += EM[i, 0] * E[j, 0] + EM[i, 1] * E[j, 1] + EM[i, 2] * E[j, 2]
+    p0, p1, p2 = x[0] - h * x[3], x[1] - h * x[4], x[2] - h * x[5]
+    v0, v1, v2 = x[3], x[4], x[5]
     for i in range(3):
-        for j in range(3):
-            F[i, j] = E[i, j]
-            F[i, 3 + j] = -dt * E[i, j]
-            F[3 + i, 3 + j] = E[i, j]
-    xn = np.empty(6)
-    for i in range(6):
-        s = 0.0
-        for k in range(6):
-            s += F[i, k] * x[k]
-        xn[i] = s
+        x[i] = (E[i, 0] * p0 + E[i, 1] * p1 + E[i, 2] * p2
+                - (G[i, 0] * v_r[0] + G[i, 1] * v_r[1] + G[i, 2] * v_r[2]))
     for i in range(3):
-        xn[i] -= G[i, 0] * v_r[0] + G[i, 1] * v_r[1] + G[i, 2] * v_r[2]
-    FP = np.zeros((6, 6))
+        x[3 + i] = E[i, 0] * v0 + E[i, 1] * v1 + E[i, 2] * v2
     for i in range(6):
-        for j in range(6):
-            s = 0.0
-            for k in range(6):
-                s += F[i, k] * P[k, j]
-            FP[i, j] = s
-    for i in range(6):
-        x[i] = xn[i]
         for j in range(i, 6):
-            s = Q[i, j]
-            for k in range(6):
-                s += FP[i, k] * F[j, k]
-            P[i, j] = s
-            P[j, i] = s
+            # diagonal blocks symmetrised; the off-diagonal block from its upper copy
+            m = 0.5 * (Pn[i, j] + Pn[j, i]) if (i < 3) == (j < 3) else Pn[i, j]
+            P[i, j] = m
+            P[j, i] = m
 
 
 # ---------------------------------------------------------------------------------------
@@ -280,36 +300,10 @@ def update_fix_R(x, P, e, R, gate, max_rejections, status):
     """Loose update with a given R (3x3): y = e = p + v, v ~ N(0, R); H = [I 0], linear.
     ν = e - p̂, S = P_pp + R, NIS = νᵀ S⁻¹ ν (χ²(3) if the filter is consistent). Rejected
     (x, P untouched) when ``gate`` > 0 and NIS > gate. In place; returns (accepted, NIS)."""
-    S = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            S[i, j] = P[i, j] + R[i, j]
-    Si, _ = _inv3(S)
     nu = np.empty(3)
     for i in range(3):
         nu[i] = e[i] - x[i]
-    nis = 0.0
-    for i in range(3):
-        for j in range(3):
-            nis += nu[i] * Si[i, j] * nu[j]
-    status[S_LAST_NIS] = nis
-    status[S_LAST_DOF] = 3.0
-    if not _gate_decision(nis, gate, max_rejections, status):
-        return False, nis
-    K = np.zeros((6, 3))  # K = P Hᵀ S⁻¹ = P[:, :3] S⁻¹
-    for i in range(6):
-        for j in range(3):
-            K[i, j] = P[i, 0] * Si[0, j] + P[i, 1] * Si[1, j] + P[i, 2] * Si[2, j]
-    for i in range(6):
-        x[i] += K[i, 0] * nu[0] + K[i, 1] * nu[1] + K[i, 2] * nu[2]
-    Pn = np.empty((6, 6))  # P - K H P = P - K P[:3, :]
-    for i in range(6):
-        for j in range(6):
-            Pn[i, j] = P[i, j] - (K[i, 0] * P[0, j] + K[i, 1] * P[1, j] + K[i, 2] * P[2, j])
-    for i in range(6):
-        for j in range(6):
-            P[i, j] = 0.5 * (Pn[i, j] + Pn[j, i])
-    return True, nis
+    return _update_p(x, P, nu, R, 0.0, 3.0, gate, max_rejections, status)
 
 
 @njit
@@ -348,66 +342,103 @@ def toa_jacobian(e_a, usbl):
 
 
 @njit
-def update_tight(x, P, times, rho_a, usbl, contrast, sigma_toa, sigma_rho, gate,
-                 max_rejections, status):
-    """Tight update (the ``tight`` filter): y = [Cᵀ t, ρ_a], t (N) the receivers' measured
-    times of arrival (s; any common offset cancels), ρ_a the measured range from the array
-    centre (m); C = ``contrast`` (N x N-1, orthonormal, Cᵀ 1 = 0: toa_contrast), so the N-1
-    contrasts have white noise σ_toa² and the range σ_ρ². Linearised once at the prior
-    (an EKF) and applied as N scalar updates in sequence, whose Σ ν_k²/s_k is the joint NIS
-    (χ²(N) if consistent). ``usbl``: the UsblArrays of the array the estimator assumes.
-    In place; rejected (x, P untouched) when ``gate`` > 0 and NIS > gate.
-    Returns (accepted, NIS)."""
+def update_tight(x, P, times, rho_a, usbl, sigma_toa, sigma_rho, gate, max_rejections,
+                 status):
+    """Tight update (the ``tight`` filter): the receivers' measured times of arrival t (N,
+    s; any common offset cancels, as in every TDOA) and the measured range from the array
+    centre ρ_a (m), through the array's own model h(p) (usbl.times_into, the Jacobian
+    ``toa_jacobian``), linearised at the prior (an EKF). ``usbl``: the UsblArrays of the
+    array the estimator assumes.
+
+    With r = t - h(p̂⁻) and Π = I - 1 1ᵀ/N (the TDOA's view of the times), the
+    measurement's information on δp = p - p̂⁻ is A = Jᵀ Π J / σ_t² + d dᵀ / σ_ρ² and its
+    least-squares estimate δp_LS = A⁻¹ b, b = Jᵀ Π r / σ_t² + d (ρ_a - ρ̂⁻) / σ_ρ²: for the
+    linearised model this is a sufficient statistic, so the update with the 3-vector
+    y = p̂⁻ + δp_LS and R = A⁻¹ equals the update with all N-1 TDOA and the range (N scalar
+    updates in sequence; O(N) work here). The joint NIS, χ²(N) if consistent, is
+    δp_LSᵀ (P_pp + A⁻¹)⁻¹ δp_LS (3 dof) plus the fit's residual rᵀ Π r / σ_t² +
+    (ρ_a - ρ̂⁻)²/σ_ρ² - bᵀ A⁻¹ b (N-3 dof). In place; rejected (x, P untouched) when
+    ``gate`` > 0 and NIS > gate. Returns (accepted, NIS)."""
     m = usbl.mount
     e_a = (x[0] - m[0], x[1] - m[1], x[2] - m[2])
     n = times.shape[0]
-    t_pred = np.empty(n)
-    times_into(e_a, usbl, t_pred)
+    res = np.empty(n)
+    times_into(e_a, usbl, res)
+    mean = 0.0
+    for i in range(n):
+        res[i] = times[i] - res[i]
+        mean += res[i]
+    mean /= n
     J = toa_jacobian(e_a, usbl)
+    j0 = 0.0
+    j1 = 0.0
+    j2 = 0.0
+    for i in range(n):
+        res[i] -= mean
+        j0 += J[i, 0]
+        j1 += J[i, 1]
+        j2 += J[i, 2]
+    j0 /= n
+    j1 /= n
+    j2 /= n
+    A = np.zeros((3, 3))
+    bv = np.zeros(3)
+    rr = 0.0
+    w = 1.0 / (sigma_toa * sigma_toa)
+    for i in range(n):
+        g = (J[i, 0] - j0, J[i, 1] - j1, J[i, 2] - j2)  # Π J, row i
+        for a in range(3):
+            bv[a] += w * g[a] * res[i]
+            for c in range(3):
+                A[a, c] += w * g[a] * g[c]
+        rr += w * res[i] * res[i]
     rho_p = np.sqrt(e_a[0] * e_a[0] + e_a[1] * e_a[1] + e_a[2] * e_a[2])
-    nm = n  # N-1 contrasts and the range
-    H = np.zeros((nm, 3))
-    nu0 = np.empty(nm)  # y - h(x̂⁻)
-    r = np.empty(nm)
-    for k in range(n - 1):
-        z = 0.0
-        zp = 0.0
-        for i in range(n):
-            z += contrast[i, k] * times[i]
-            zp += contrast[i, k] * t_pred[i]
-            H[k, 0] += contrast[i, k] * J[i, 0]
-            H[k, 1] += contrast[i, k] * J[i, 1]
-            H[k, 2] += contrast[i, k] * J[i, 2]
-        nu0[k] = z - zp
-        r[k] = sigma_toa * sigma_toa
-    H[n - 1, 0], H[n - 1, 1], H[n - 1, 2] = e_a[0] / rho_p, e_a[1] / rho_p, e_a[2] / rho_p
-    nu0[n - 1] = rho_a - rho_p
-    r[n - 1] = sigma_rho * sigma_rho
-    xs = x.copy()
-    Ps = P.copy()
-    Ph = np.empty(6)
-    nis = 0.0
-    for k in range(nm):
-        h0, h1, h2 = H[k, 0], H[k, 1], H[k, 2]
-        # the linearised prediction at the current iterate: h(x̂⁻) + H (x_s - x̂⁻)
-        nu = nu0[k] - (h0 * (xs[0] - x[0]) + h1 * (xs[1] - x[1]) + h2 * (xs[2] - x[2]))
-        for i in range(6):
-            Ph[i] = Ps[i, 0] * h0 + Ps[i, 1] * h1 + Ps[i, 2] * h2
-        s = h0 * Ph[0] + h1 * Ph[1] + h2 * Ph[2] + r[k]
-        nis += nu * nu / s
-        for i in range(6):
-            xs[i] += Ph[i] * nu / s
-        for i in range(6):
-            for j in range(6):
-                Ps[i, j] -= Ph[i] * Ph[j] / s
+    d = (e_a[0] / rho_p, e_a[1] / rho_p, e_a[2] / rho_p)
+    wr = 1.0 / (sigma_rho * sigma_rho)
+    nr = rho_a - rho_p
+    for a in range(3):
+        bv[a] += wr * d[a] * nr
+        for c in range(3):
+            A[a, c] += wr * d[a] * d[c]
+    rr += wr * nr * nr
+    Ri, _ = _inv3(A)  # R of the equivalent 3-vector measurement
+    nu = np.empty(3)
+    for a in range(3):
+        nu[a] = Ri[a, 0] * bv[0] + Ri[a, 1] * bv[1] + Ri[a, 2] * bv[2]
+    residual = rr - (bv[0] * nu[0] + bv[1] * nu[1] + bv[2] * nu[2])
+    return _update_p(x, P, nu, Ri, residual, float(n), gate, max_rejections, status)
+
+
+@njit
+def _update_p(x, P, nu, R, extra_nis, dof, gate, max_rejections, status):
+    """The Kalman update for an innovation ``nu`` of p (H = [I 0]) with noise R: S = P_pp
+    + R, NIS = νᵀ S⁻¹ ν + ``extra_nis``, gated; K = P Hᵀ S⁻¹, x += K ν, P -= K H P."""
+    S = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            S[i, j] = P[i, j] + R[i, j]
+    Si, _ = _inv3(S)
+    nis = extra_nis
+    for i in range(3):
+        for j in range(3):
+            nis += nu[i] * Si[i, j] * nu[j]
     status[S_LAST_NIS] = nis
-    status[S_LAST_DOF] = float(nm)
+    status[S_LAST_DOF] = dof
     if not _gate_decision(nis, gate, max_rejections, status):
         return False, nis
+    K = np.empty((6, 3))
     for i in range(6):
-        x[i] = xs[i]
+        for j in range(3):
+            K[i, j] = P[i, 0] * Si[0, j] + P[i, 1] * Si[1, j] + P[i, 2] * Si[2, j]
+    for i in range(6):
+        x[i] += K[i, 0] * nu[0] + K[i, 1] * nu[1] + K[i, 2] * nu[2]
+    Pn = np.empty((6, 6))
+    for i in range(6):
         for j in range(6):
-            P[i, j] = 0.5 * (Ps[i, j] + Ps[j, i])
+            Pn[i, j] = P[i, j] - (K[i, 0] * P[0, j] + K[i, 1] * P[1, j] + K[i, 2] * P[2, j])
+    for i in range(6):
+        for j in range(6):
+            P[i, j] = 0.5 * (Pn[i, j] + Pn[j, i])
     return True, nis
 
 
@@ -610,8 +641,8 @@ def run_fix_track(x0, P0, U, have_fix, E, mount, dir_cov, sigma_rho, q_v, q_w, q
 
 
 @njit
-def run_tight_track(x0, P0, U, have_fix, T, RHO, usbl, contrast, sigma_toa, sigma_rho, q_v,
-                    q_w, q_c, gate, max_rejections):
+def run_tight_track(x0, P0, U, have_fix, T, RHO, usbl, sigma_toa, sigma_rho, q_v, q_w, q_c,
+                    gate, max_rejections):
     """``run_fix_track`` for the tight filter: times of arrival T (K+1, N) and ranges from
     the array centre RHO (K+1)."""
     K = U.shape[0]
@@ -623,8 +654,8 @@ def run_tight_track(x0, P0, U, have_fix, T, RHO, usbl, contrast, sigma_toa, sigm
     NIS = np.full(K + 1, np.nan)
     for k in range(K + 1):
         if have_fix[k]:
-            _, nis = update_tight(x, P, T[k], RHO[k], usbl, contrast, sigma_toa, sigma_rho,
-                                  gate, max_rejections, status)
+            _, nis = update_tight(x, P, T[k], RHO[k], usbl, sigma_toa, sigma_rho, gate,
+                                  max_rejections, status)
             NIS[k] = nis
         X[k] = x
         Ps[k] = P
@@ -734,17 +765,6 @@ def chi2_mean_interval(dof, n_samples, level=0.95):
     return (chi2_quantile(a, n * dof) / n, chi2_quantile(1.0 - a, n * dof) / n)
 
 
-def toa_contrast(n):
-    """C (n x n-1): orthonormal columns orthogonal to the ones vector (Cᵀ C = I, Cᵀ 1 = 0),
-    so Cᵀ t keeps every TDOA's information, with white noise when the times' noise is."""
-    if int(n) < 2:
-        raise ValueError(f"n: must be >= 2 receivers, got {n!r}")
-    n = int(n)
-    A = np.eye(n) - np.full((n, n), 1.0 / n)
-    U, s, _ = np.linalg.svd(A)
-    return np.ascontiguousarray(U[:, :n - 1])
-
-
 def _positive(name, value, example):
     v = float(value)
     if not (np.isfinite(v) and v > 0.0):
@@ -826,7 +846,6 @@ class NavigationFilter:
         self.usbl = array.arrays()
         self.mount = np.array(array.mount_m, dtype=float)
         self.dir_cov = np.ascontiguousarray(direction_covariance(array, settings.toa_sigma))
-        self.contrast = toa_contrast(array.n_receivers)
         x0 = np.array(x0, dtype=float)
         P0 = np.array(P0, dtype=float)
         if x0.shape != (6,) or not np.all(np.isfinite(x0)):
@@ -860,9 +879,12 @@ class NavigationFilter:
             return update_fix(self.x, self.P, e, self.mount, self.dir_cov, s.range_sigma,
                               self.gate, s.max_rejections, self.status)
         times, rho_a = measurement
-        return update_tight(self.x, self.P, np.asarray(times, dtype=float), float(rho_a),
-                            self.usbl, self.contrast, s.toa_sigma, s.range_sigma, self.gate,
-                            s.max_rejections, self.status)
+        times = np.asarray(times, dtype=float)
+        if times.shape != (self.array.n_receivers,) or not np.all(np.isfinite(times)):
+            raise ValueError(f"times: must be {self.array.n_receivers} finite times of arrival "
+                             f"(s), got shape {times.shape}")
+        return update_tight(self.x, self.P, times, float(rho_a), self.usbl, s.toa_sigma,
+                            s.range_sigma, self.gate, s.max_rejections, self.status)
 
     def update(self, measurement, t=None):
         """A fix taken at ``t`` (default: now). ``kalman``: e (3, body frame, eq. 24);
