@@ -226,3 +226,42 @@ def test_filters_against_the_posterior_bound(rho):
     assert lo < nis_t[-1] < hi
     lo, hi = nav.chi2_mean_interval(3, 200)
     assert lo < nis_l[-1] < hi
+
+
+def test_the_kalman_filter_beats_observer_25_on_the_same_data():
+    """(25) is a fixed-gain observer of the same system (k_obs = 10, paper-3), the Kalman
+    filter the minimum-variance linear one: on the same 50 seeds of paper-3's noise at
+    100 m, its errors in p and v_c over 30-60 s are smaller (the measured ratios, 200 seeds:
+    0.19 against 1.11 m, 0.014 against 0.112 m/s; docs/navigation.md)."""
+    from usbl_homing.observer import observer_step
+    K = 600
+    X, U = circling_truth(100.0, 30.0, K)
+    arr = array("plane-wave")
+    ua = arr.arrays()
+    Cd = direction_covariance(arr, SIG_T)
+    q = (SIG_V ** 2 * T, SIG_W ** 2 * T, 0.0)
+    P0 = np.diag([4.0] * 3 + [0.04] * 3)
+    rng = np.random.default_rng(17)
+    d = X[:, :3] / np.linalg.norm(X[:, :3], axis=1)[:, None]
+    t_true = -(d @ arr.receivers_m.T) / arr.sound_speed_mps
+    se = np.zeros((4, K + 1))
+    for _ in range(50):
+        Um = U.copy()
+        Um[:, :3] += SIG_V * rng.standard_normal((K, 3))
+        Um[:, 3:6] += SIG_W * rng.standard_normal((K, 3))
+        times = t_true + SIG_T * rng.standard_normal(t_true.shape)
+        rho_m = np.linalg.norm(X[:, :3], axis=1) + SIG_R * rng.standard_normal(K + 1)
+        g = times @ ua.GB.T
+        E = rho_m[:, None] * g / np.linalg.norm(g, axis=1)[:, None]
+        x0 = X[0] + np.linalg.cholesky(P0) @ rng.standard_normal(6)
+        XK = nav.run_fix_track(x0, P0, Um, np.ones(K + 1, bool), E, ua.mount, Cd, SIG_R, *q,
+                               0.0, 0)[0]
+        XO = np.empty((K + 1, 6))
+        XO[0] = np.r_[E[0], x0[3:]]
+        for k in range(K):
+            XO[k + 1] = observer_step(XO[k], E[k], Um[k, :3], Um[k, 3:6], 10.0, T)
+        for i, Z in enumerate((XK, XO)):
+            se[2 * i] += np.sum((Z[:, :3] - X[:, :3]) ** 2, axis=1)
+            se[2 * i + 1] += np.sum((Z[:, 3:] - X[:, 3:]) ** 2, axis=1)
+    rms = np.sqrt(se[:, K // 2:] / 50).mean(axis=1)
+    assert rms[0] < 0.5 * rms[2] and rms[1] < 0.5 * rms[3]
