@@ -447,3 +447,40 @@ def test_the_tight_update_equals_all_tdoa_and_the_range_in_sequence(model):
         assert ok and nis_t == pytest.approx(nis, rel=1e-7)
         assert np.allclose(xt, xs, rtol=0, atol=1e-9 * max(1.0, rho))
         assert np.allclose(Pt, 0.5 * (Ps + Ps.T), rtol=1e-7, atol=1e-12)
+
+
+def test_settings_from_a_scenario_are_its_sensors():
+    from usbl_homing.scenario import load_scenario
+    sc = load_scenario("paper-3")
+    s = nav.NavigationSettings.from_sensors("tight", sc.realism, sc.array, 0.1,
+                                            gate_probability=0.999)
+    assert (s.dvl_sigma, s.toa_sigma) == (0.01, 1e-6)
+    assert s.gyro_sigma == pytest.approx(np.deg2rad(0.1))
+    assert s.range_sigma == pytest.approx(1500.0 * 1e-3)  # V_S x the travel time's σ
+    assert s.psd == pytest.approx((1e-5, np.deg2rad(0.1) ** 2 * 0.1, 0.0))
+    assert s.gate_probability == 0.999
+
+
+def test_the_first_fix_covariance():
+    e = np.array([60.0, -80.0, 0.0])
+    P0 = nav.initial_covariance(e, ARRAY, SIG_T, SIG_R, 0.5)
+    d = e / 100.0
+    assert d @ P0[:3, :3] @ d == pytest.approx(SIG_R ** 2)  # the range's noise along d
+    u = np.array([0.0, 0.0, 1.0])  # across: ρ² times the direction's variance
+    assert u @ P0[:3, :3] @ u == pytest.approx(1e4 * direction_covariance(ARRAY, SIG_T)[2, 2])
+    assert np.allclose(P0[3:, 3:], 0.25 * np.eye(3)) and not P0[:3, 3:].any()
+
+
+def test_bad_calls_name_the_argument():
+    f = _filter("kalman", np.array([50.0, 0.0, 10.0, 0.0, 0.0, 0.0]))
+    x = f.x.copy()
+    for call, name in [(lambda: f.predict([1.0, 0.0], [0.0] * 3, T), "v_r"),
+                       (lambda: f.predict([1.0] * 3, [0.0] * 3, 0.0), "dt"),
+                       (lambda: f.update([1.0, np.nan, 0.0]), "e"),
+                       (lambda: f.stop(5.0, -1.0), "k_sigma")]:
+        with pytest.raises(ValueError, match=f"^{name}:"):
+            call()
+    assert np.array_equal(f.x, x)
+    g = _filter("tight", np.array([50.0, 0.0, 10.0, 0.0, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="^times:"):
+        g.update((np.zeros(16), 50.0))

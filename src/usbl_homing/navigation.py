@@ -833,6 +833,26 @@ class NavigationSettings:
         return cls(**kw)
 
 
+def _vector3(name, v):
+    a = np.asarray(v, dtype=float)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: must be 3 finite numbers (body frame, SI units), got {v!r}")
+    return np.ascontiguousarray(a)
+
+
+def initial_covariance(e, array, toa_sigma, range_sigma, current_sigma):
+    """P0 for a filter started on a first fix e (body frame): the fix's own covariance
+    (fix_covariance with the array's C_d) on p, ``current_sigma``² I (m/s) on v_c."""
+    from .sensors import direction_covariance
+    _positive("current_sigma", current_sigma, 0.5)
+    P0 = np.zeros((6, 6))
+    P0[:3, :3] = fix_covariance(_vector3("e", e), np.asarray(array.mount_m, float),
+                                np.ascontiguousarray(direction_covariance(array, toa_sigma)),
+                                float(range_sigma))
+    P0[3:, 3:] = current_sigma ** 2 * np.eye(3)
+    return P0
+
+
 class NavigationFilter:
     """The filter as an object: ``predict`` with each held sample of (v_r, ω), ``update``
     with a fix (``kalman``: e, body frame; ``tight``: times of arrival and range), possibly
@@ -866,8 +886,10 @@ class NavigationFilter:
 
     def predict(self, v_r, omega, dt):
         """Hold v_r (m/s) and ω (rad/s) over ``dt`` s: record the step, then predict."""
-        v_r = np.asarray(v_r, dtype=float)
-        omega = np.asarray(omega, dtype=float)
+        v_r = _vector3("v_r", v_r)
+        omega = _vector3("omega", omega)
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: must be a finite number of seconds > 0, got {dt!r}; e.g. 0.1")
         ring_push(*self.ring, self.t, v_r, omega, float(dt), self.x, self.P)
         predict(self.x, self.P, v_r, omega, float(dt), *self.q)
         self.t += float(dt)
@@ -875,7 +897,7 @@ class NavigationFilter:
     def _apply(self, measurement):
         s = self.settings
         if s.mode == "kalman":
-            e = np.asarray(measurement, dtype=float)
+            e = _vector3("e", measurement)
             return update_fix(self.x, self.P, e, self.mount, self.dir_cov, s.range_sigma,
                               self.gate, s.max_rejections, self.status)
         times, rho_a = measurement
