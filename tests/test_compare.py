@@ -120,6 +120,19 @@ def test_files_and_figure(small, tmp_path):
         assert 0.0 <= lo <= (agg["success_rate"] or 0.0) <= hi <= 1.0
     assert summary["per_law"]["ilos"]["runs_done"] == 4
     assert (tmp_path / "compare.png").stat().st_size > 10_000
+    # every gain each law flew with: the paper's law its k1, K2, K3, k_obs; a baseline every
+    # [baseline] key, equal to what its kernel got (designed here: the coupled autopilots)
+    from usbl_homing.baselines import BASELINE_KEYS
+
+    g = on_disk["per_law"]["batista2009"]["gains"]
+    sc = small.campaigns["batista2009"].scenario
+    assert g["k1"] == sc.gains.k1 and np.array_equal(g["K3"], sc.gains.K3)
+    for law in LAWS[1:]:
+        g = on_disk["per_law"][law]["gains"]
+        kernel = small.campaigns[law].scenario.baseline
+        assert set(g) == set(BASELINE_KEYS)
+        assert g["heading_kv"] == kernel.heading_kv != 0.0
+        assert g["max_crab_deg"] == pytest.approx(20.0)
 
 
 def test_cli_end_to_end_and_resume(tmp_path, capsys):

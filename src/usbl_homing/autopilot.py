@@ -11,8 +11,9 @@ autopilot here is state feedback on its pair, with an integrator on the angle er
 
 The linear model (A, b) of each pair is the Jacobian of the package's own reduced plant
 (vehicle.plant_derivative, eq. (2)) at level flight, v_r = [V_d, 0, 0], ω = 0, by central
-differences (exact for the bilinear Coriolis terms and for the |v| v damping at v = 0; O(h²)
-for the righting moment's sin θ), with ψ̇ = r and θ̇ = q (the kinematics (1) at level flight).
+differences with one Richardson step (exact for the bilinear Coriolis terms and for the
+|v| v damping at v = 0; O(h²) for the righting moment's sin θ), with ψ̇ = r and θ̇ = q (the
+kinematics (1) at level flight).
 The gains place the four closed-loop eigenvalues at a fourth-order Bessel pattern scaled to
 the channel's bandwidth ω_n (well damped, distinct: ζ = 0.62 and 0.96), computed by
 scipy.signal.place_poles. ω_n is the yaw (pitch) rate's own open-loop rate d/J, as the
@@ -54,18 +55,25 @@ def pair_model(vehicle, Vd, plane):
         d = plant_derivative(x, tau, veh, np.zeros(3))
         return np.array([d[vel], d[rate]])
 
-    A = np.zeros((3, 3))
-    for col, k in ((0, vel), (1, rate)):
-        xp, xm = x0.copy(), x0.copy()
-        xp[k] += h
-        xm[k] -= h
-        A[:2, col] = (rates(xp, tau0) - rates(xm, tau0)) / (2 * h)
-    if plane == "pitch":  # the righting moment: θ about the body y axis
-        qp = np.array([np.cos(h / 2), 0.0, np.sin(h / 2), 0.0])
-        xp, xm = x0.copy(), x0.copy()
-        xp[3:7] = qp
-        xm[3:7] = qp * np.array([1.0, 0.0, -1.0, 0.0])
-        A[:2, 2] = (rates(xp, tau0) - rates(xm, tau0)) / (2 * h)
+    def jacobian(step):
+        A = np.zeros((3, 3))
+        for col, k in ((0, vel), (1, rate)):
+            xp, xm = x0.copy(), x0.copy()
+            xp[k] += step
+            xm[k] -= step
+            A[:2, col] = (rates(xp, tau0) - rates(xm, tau0)) / (2 * step)
+        if plane == "pitch":  # the righting moment: θ about the body y axis
+            qp = np.array([np.cos(step / 2), 0.0, np.sin(step / 2), 0.0])
+            xp, xm = x0.copy(), x0.copy()
+            xp[3:7] = qp
+            xm[3:7] = qp * np.array([1.0, 0.0, -1.0, 0.0])
+            A[:2, 2] = (rates(xp, tau0) - rates(xm, tau0)) / (2 * step)
+        return A
+
+    # Richardson's step: the central difference of the |v| v damping is exact but for a
+    # term linear in the step (d |v|v / dv = 0 at v = 0, the difference gives q h), which
+    # 2 D(h/2) - D(h) removes.
+    A = 2.0 * jacobian(h / 2) - jacobian(h)
     A[2, 1] = 1.0  # ψ̇ = r, θ̇ = q at level flight
     tp, tm = tau0.copy(), tau0.copy()
     tp[tau_i] += 1.0

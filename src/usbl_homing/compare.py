@@ -12,6 +12,7 @@ scipy (the paired tests) is the optional extra ``compare``.
 """
 
 import copy
+import json
 import math
 from pathlib import Path
 
@@ -123,6 +124,8 @@ class CompareResult:
             agg = aggregate(res.rows, self.meta["runs"], {})
             agg["time_to_stop_s"] = percentiles(  # believed inside: arrived or stopped-short
                 r["t_final"] for r in res.rows if r.get("status") in STOPPED)
+            if res.scenario is not None:
+                agg["gains"] = law_gains(res.scenario)
             per_law[law] = agg
         paired = {}
         if self.reference in self.campaigns:
@@ -133,6 +136,21 @@ class CompareResult:
         return {**self.meta, "laws": self.laws, "reference": self.reference,
                 "interrupted": self.interrupted, "per_law": per_law,
                 "paired_vs_reference": paired}
+
+
+def law_gains(sc):
+    """Every gain a law flies with, designed or given: the paper's k1, K2, K3 (and k_obs
+    with the observer); a baseline's [baseline] values (baselines.gains_used)."""
+    from .baselines import gains_used
+
+    if sc.law == "batista2009":
+        out = {"k1": float(sc.gains.k1), "K2": np.asarray(sc.gains.K2).tolist(),
+               "K3": np.asarray(sc.gains.K3).tolist(),
+               "desired_speed_mps": float(sc.gains.desired_speed)}
+        if sc.current_mode == "observer":
+            out["k_obs"] = float(sc.k_obs)
+        return out
+    return gains_used(sc.baseline)
 
 
 def run_compare(scenario, laws, runs, seed=0, workers=None, scheduler=None, sample=10,
@@ -215,9 +233,14 @@ def write_compare_report(out, result, summary, figures):
     settings = {"comparison": {"laws": ", ".join(result.laws), "runs per law":
                                summary["runs"], "seed": summary["seed"],
                                "reference": summary["reference"]}}
+    gains = [{"law": law, "gain": key, "value": json.dumps(v) if isinstance(v, list) else v}
+             for law, agg in summary["per_law"].items()
+             for key, v in (agg.get("gains") or {}).items()]
     write_report(out, f"{summary['scenario']}: comparison of laws", settings,
                  {"Per law (arrivals judged on the true range)": per_law,
-                  f"Paired against {summary['reference']}": paired}, figures, result.rows)
+                  f"Paired against {summary['reference']}": paired,
+                  "Gains used (designed or given; SI units, degrees where the key says so)":
+                      gains}, figures, result.rows)
 
 
 def _fmt(x, spec):
