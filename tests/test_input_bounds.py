@@ -148,12 +148,12 @@ def test_env_arguments_are_refused_naming_them():
                       (dict(w_arrival=np.inf), "^w_arrival:"),
                       (dict(control_period_s="0.1"), "^control_period_s: must be a number"),
                       (dict(control_period_s=5),
-                       r"^control_period_s: .* 74\.8, beyond the sampled loop's limit 2")]:
+                       r"^control_period_s: .* spectral radius [0-9.]+ > 1")]:
         with pytest.raises(ValueError, match=match):
             gym.HomingEnv(sc, **kw)
     with pytest.raises(ValueError, match="^max_range_m: the scenario's start is 20000 m"):
         gym.HomingEnv(far_start_scenario(), max_range_m=1e4)
-    with pytest.raises(ValueError, match=r"^control_period_s: .* 74\.8"):
+    with pytest.raises(ValueError, match=r"^control_period_s: .* spectral radius [0-9.]+ > 1"):
         gym.HomingEnv("paper-3", control_period_s=5)
 
 

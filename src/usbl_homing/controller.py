@@ -306,7 +306,8 @@ class HomingController:
         self.current = current
         self._vc0 = (np.zeros(3) if current_estimate0 is None
                      else _bounded("current_estimate0", current_estimate0, 3))
-        self._dt_limits = self._step_limits()
+        self._law_model = (gains, vehicle)  # for the sampled-loop checks of a step's dt
+        self._dt_checked = {}
         if isinstance(free_direction, str):
             if free_direction not in ("level", "minimal-rotation"):
                 raise ParameterError("free_direction", f"must be 'level', 'minimal-rotation' "
@@ -328,28 +329,36 @@ class HomingController:
             self._saturation = no_sensor_noise(self.limits)._replace(saturate=True)
         self.reset()
 
-    def _step_limits(self):
-        """[(name of the rate, rate 1/s, limit of rate x dt)]: the loader's sampled-loop
-        checks (checks.check_steps): the law's fastest modes k1 and the z3-z4 block of
-        Appendix E (λT < 2 at a zero-order hold), and the observer's k_obs (its RK4 step
-        over dt, |λ dt| < 2.785)."""
-        from .checks import RK4_LIMIT, ZOH_LIMIT, error_system_rates
+    def _dt_problem(self, dt):
+        """None, or what makes ``dt`` unstable as a control period: the loader's sampled-loop
+        checks (checks.sampled_radii): the discrete closed loops of the held surge force
+        (k1), the held torque (K2, K3: Appendix E linearised) and, with the observer, (25)
+        stepped at each call, each with a spectral radius at most 1."""
+        from .checks import (TOL, sampled_law_matrix, sampled_observer_matrix,
+                             sampled_surge_factor, spectral_radius)
 
-        k1, kz = error_system_rates(self.gains)
-        limits = [("k1", k1, ZOH_LIMIT), ("the K2-K3 modes (Appendix E)", kz, ZOH_LIMIT)]
+        gains, vehicle = self._law_model
+        radii = {"k1": abs(sampled_surge_factor(gains, vehicle, dt)),
+                 "K2, K3 (Appendix E)": spectral_radius(sampled_law_matrix(gains, vehicle, dt))}
         if self.current == "observer":
-            limits.append(("k_obs", self.k_obs, RK4_LIMIT))
-        return limits
+            radii["k_obs"] = spectral_radius(sampled_observer_matrix(self.k_obs, dt))
+        for name, r in radii.items():
+            if r > 1.0 + TOL:
+                return (f"the sampled loop of {name} held over dt = {dt:g} s has a discrete "
+                        f"closed loop of spectral radius {r:.4g} > 1 (unstable); use a "
+                        "shorter dt")
+        return None
 
     def _check_dt(self, dt):
         """``dt`` (s) as the loader checks a control period: in its field's range, and
         within the sampled loop's stability limits; a ValueError naming dt otherwise."""
         dt = _in_bounds("dt", _positive("dt", dt))
-        for name, rate, limit in self._dt_limits:
-            if rate * dt > limit:
-                raise ParameterError("dt", f"{name} = {rate:.4g} 1/s times dt = {dt:g} s is "
-                                           f"{rate * dt:.3g}, beyond the sampled loop's limit "
-                                           f"{limit:g}; use dt <= {limit / rate:.3g} s")
+        if dt not in self._dt_checked:
+            if len(self._dt_checked) > 64:  # a loop with jittered dt: keep the memo small
+                self._dt_checked.clear()
+            self._dt_checked[dt] = self._dt_problem(dt)
+        if self._dt_checked[dt] is not None:
+            raise ParameterError("dt", self._dt_checked[dt])
         return dt
 
     def reset(self):
@@ -533,13 +542,14 @@ class CurrentObserver:
         return observer_derivative(state, e, v_r, omega, self.k_obs)
 
     def step(self, e, v_r, omega, dt):
-        from .checks import RK4_LIMIT
+        from .checks import TOL, sampled_observer_matrix, spectral_radius
 
         dt = _in_bounds("dt", _positive("dt", dt))
-        if self.k_obs * dt > RK4_LIMIT:  # the RK4 step of (25) over dt
-            raise ParameterError("dt", f"k_obs = {self.k_obs:g} 1/s times dt = {dt:g} s is "
-                                       f"{self.k_obs * dt:.3g}, beyond RK4's stability limit "
-                                       f"{RK4_LIMIT}; use dt <= {RK4_LIMIT / self.k_obs:.3g} s")
+        r = spectral_radius(sampled_observer_matrix(self.k_obs, dt))  # as the loader's check
+        if r > 1.0 + TOL:  # the RK4 step of (25) over dt, a fix at each step
+            raise ParameterError("dt", f"k_obs = {self.k_obs:g} 1/s stepped over dt = {dt:g} s "
+                                       f"has a discrete error map of spectral radius {r:.4g} "
+                                       "> 1 (unstable); use a shorter dt")
         state, e, v_r, omega = self._checked(e, v_r, omega)
         self.state = observer_step(state, e, v_r, omega, self.k_obs, dt)
         return self.current_body
