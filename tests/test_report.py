@@ -88,7 +88,8 @@ def test_report_tables(campaign_dir):
         assert t["runs"] == k
         np.testing.assert_allclose([t["95 % Wilson low"], t["95 % Wilson high"]],
                                    [ref.low, ref.high], atol=1e-12)
-        assert f"<td class=\"text\">{t['status']}</td><td data-v=\"{k}\">" in page
+        assert (f"<td class=\"text\" title=\"{t['status']}\">{t['status']}</td>"
+                f"<td data-v=\"{k}\">") in page
     agg = json.loads((out / "campaign.json").read_text())
     assert f'data-v="{agg["success_rate_ci95"][0]!r}"' in page
     assert "[controller]" in page and "desired_speed_mps = 2.0" in page  # the scenario
