@@ -218,6 +218,15 @@ def test_fixed_uncertainty_factors_go_through_the_step_check():
         "linear_damping_factors": [1.1] * 6, "quadratic_damping_factors": [0.9] * 6}))
 
 
+def test_a_drawn_fraction_is_checked_at_its_fastest_corner():
+    """paper-1 at dt = 0.1 s: the nominal plant's fastest rate (K_p/J_xx, 2.13 1/s) gives
+    0.21; a fraction of 0.9 can draw J x 0.1 and K_p x 1.9, i.e. 4.0 > 2.785: refused."""
+    sim = {"dt_s": 0.1, "control_period_s": 0.1}
+    load_scenario(edited("paper-1", simulation=sim, uncertainty={"fraction": 0.2}))
+    one_line_refusal(edited("paper-1", simulation=sim, uncertainty={"fraction": 0.9}),
+                     "uncertainty.fraction = 0.9", "RK4")
+
+
 # ------------------------------------------------------------------ 14, 15, 16, 17: files
 
 def test_an_integer_beyond_64_bits_is_one_line_naming_the_key(tmp_path):
