@@ -237,6 +237,10 @@ def test_an_integer_beyond_64_bits_is_one_line_naming_the_key(tmp_path):
     d = preset("paper-1")
     d["simulation"]["t_max_s"] = 10 ** 400  # a dict given in Python: the same check
     one_line_refusal(d, "simulation.t_max_s")
+    d["simulation"]["t_max_s"] = 10 ** 5000  # beyond what Python converts to text
+    one_line_refusal(d, "simulation.t_max_s", "about 5000 digits")
+    (tmp_path / "huge.toml").write_text(text.replace("1" + "0" * 400, "1" + "0" * 5000))
+    one_line_refusal(tmp_path / "huge.toml", "huge.toml", "64-bit")
 
 
 def test_an_integer_of_2_64_in_a_vehicle_files_full_tables_is_one_line(tmp_path):

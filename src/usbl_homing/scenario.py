@@ -46,7 +46,7 @@ def vehicle_presets():
 def preset_text(name):
     """The TOML text of a scenario preset."""
     if name not in scenario_presets():
-        raise ScenarioError(f"unknown scenario preset {name!r}; presets: "
+        raise ScenarioError(f"unknown scenario preset {_short_repr(name)}; presets: "
                             f"{', '.join(scenario_presets())}")
     return (_package_dir("scenarios") / f"{name}.toml").read_text()
 
@@ -54,7 +54,7 @@ def preset_text(name):
 def vehicle_text(name):
     """The TOML text of a vehicle preset."""
     if name not in vehicle_presets():
-        raise ScenarioError(f"vehicle.preset: unknown vehicle {name!r}; allowed: "
+        raise ScenarioError(f"vehicle.preset: unknown vehicle {_short_repr(name)}; allowed: "
                             f"{', '.join(vehicle_presets())}")
     return (_package_dir("vehicles") / f"{name}.toml").read_text()
 
@@ -115,6 +115,10 @@ def parse_toml(text, label):
     except RecursionError:
         raise ScenarioError(f"{label}: arrays or tables nested too deeply to read (at most "
                             f"{MAX_NESTING} levels; a scenario needs 4)") from None
+    except ValueError:  # Python's int() refuses a literal of more than 4300 digits
+        raise ScenarioError(f"{label}: an integer of thousands of digits, beyond TOML's "
+                            "64-bit integer range (|n| < 2^63) and every allowed value") \
+            from None
     check_tree(data, label)
     return data
 
@@ -136,7 +140,7 @@ def check_tree(data, label=""):
             stack.extend((v, f"{where}[{i}]", depth + 1) for i, v in enumerate(node))
         elif isinstance(node, int) and not isinstance(node, bool) and not (
                 -INT64 <= node < INT64):
-            raise ScenarioError(f"{where}: an integer of {len(str(abs(node)))} digits, beyond "
+            raise ScenarioError(f"{where}: an integer of {_digits(node)} digits, beyond "
                                 "TOML's 64-bit integer range (|n| < 2^63) and every allowed "
                                 f"value; write the number you mean{where_file}")
 
@@ -466,7 +470,7 @@ class _Section:
             x = float("inf") if val > 0 else float("-inf")
             if f.allow_inf:
                 raise ScenarioError(f"{f.key}: must be {_range_text(f)} (or inf), got an "
-                                    f"integer of {len(str(abs(val)))} digits") from None
+                                    f"integer of {_digits(val)} digits") from None
         if f.kind == "integer" and not (np.isfinite(x) and x.is_integer()):
             raise ScenarioError(f"{f.key}: must be a whole number{_range_hint(f)}, got "
                                 f"{_short_repr(val)}")
@@ -500,8 +504,21 @@ def _has_bool(val):
     return False
 
 
+def _digits(n):
+    """The number of decimal digits of the integer n, without converting it (Python
+    refuses str() of more than 4300 digits)."""
+    if n.bit_length() < 10_000:
+        return len(str(abs(n)))
+    return f"about {int(n.bit_length() * 0.30103)}"
+
+
 def _short_repr(val):
-    text = repr(val)
+    if isinstance(val, int) and not isinstance(val, bool) and val.bit_length() > 256:
+        return f"an integer of {_digits(val)} digits"
+    try:
+        text = repr(val)
+    except ValueError:  # a list holding an integer of more than 4300 digits
+        return "(a value too large to show)"
     return text if len(text) <= 80 else text[:77] + "..."
 
 
@@ -775,7 +792,7 @@ def _read_realism(top, control_period):
     else:
         if isinstance(ping, str):
             raise ScenarioError(f"usbl.ping_period_s: must be \"control\" or a number of seconds, "
-                                f"got {ping!r}")
+                                f"got {_short_repr(ping)}")
         ping = _number_of("usbl.ping_period_s", ping)
         ratio = ping / control_period
         if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
@@ -915,9 +932,9 @@ def _read_random(sec, Vd, current, target_ned):
                                 f"±{RANDOM_BOUND:g}, got {_short_repr(val)}")
         a, b = pair[0], pair[1]
         if kind == "uniform" and np.any(b < a):
-            raise ScenarioError(f"{field}: uniform needs low <= high, got {val!r}")
+            raise ScenarioError(f"{field}: uniform needs low <= high, got {_short_repr(val)}")
         if kind == "normal" and np.any(b < 0):
-            raise ScenarioError(f"{field}: normal needs std >= 0, got {val!r}")
+            raise ScenarioError(f"{field}: normal needs std >= 0, got {_short_repr(val)}")
         out[key] = Distribution(kind, a, b, RANDOM_FIELDS.get(key))
         if key in RANDOM_FIELDS:
             _support_check(key, out[key], RANDOM_FIELDS[key])

@@ -75,7 +75,7 @@ def read_topics(path):
         kind = table.get("type")
         if kind not in EXTRACT[name]:
             raise ScenarioError(f"{name}.type: must be one of {', '.join(EXTRACT[name])}, got "
-                                f"{kind!r}")
+                                f"{kind!r:.80}")
         age = table.get("max_age_s", DEFAULT_MAX_AGE_S[name])
         if isinstance(age, bool) or not isinstance(age, (int, float)) or not (
                 np.isfinite(age) and 0 < age <= MAX_AGE_S):
@@ -83,7 +83,7 @@ def read_topics(path):
                                 f"(s), got {age!r:.80}")
         frame = table.get("frame", "body")
         if frame not in ("body", "array"):
-            raise ScenarioError(f"fix.frame: must be 'body' or 'array', got {frame!r}")
+            raise ScenarioError(f"fix.frame: must be 'body' or 'array', got {frame!r:.80}")
         out[name] = {"topic": table["topic"], "type": kind, "max_age_s": float(age),
                      "frame": frame}
     for name in REQUIRED:
