@@ -137,7 +137,7 @@ def test_the_fuzz_reached_both_branches():
 
 
 gym_argument = st.one_of(hostile_numbers, st.none(), st.text(max_size=4), st.booleans(),
-                         st.sampled_from([0.05, 0.1, 0.2, 1.0, 5, 1e4, 3.5e7]))
+                         st.sampled_from([0.05, 0.1, 0.2, 1.0, 5, 1e4, 3.5e7, 2 ** 70]))
 gym_arguments = st.fixed_dictionaries({}, optional={
     name: gym_argument for name in ("control_period_s", "max_range_m", "w_progress",
                                     "w_effort", "w_arrival")})

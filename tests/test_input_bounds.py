@@ -145,6 +145,7 @@ def test_env_arguments_are_refused_naming_them():
                       (dict(max_range_m=-1.0), "^max_range_m:"),
                       (dict(w_progress="a"), "^w_progress: must be a finite number"),
                       (dict(w_effort=True), "^w_effort:"),
+                      (dict(w_progress=10 ** 400), "^w_progress: must be a finite number"),
                       (dict(w_arrival=np.inf), "^w_arrival:"),
                       (dict(control_period_s="0.1"), "^control_period_s: must be a number"),
                       (dict(control_period_s=5),

@@ -37,9 +37,13 @@ def _nonnegative(name, value):
     """An argument that must be a finite number >= 0: a ValueError naming it otherwise."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name}: must be a finite number >= 0, got {value!r:.80}")
-    if not (np.isfinite(value) and value >= 0):
-        raise ValueError(f"{name}: must be a finite number >= 0, got {value}")
-    return float(value)
+    try:
+        x = float(value)
+    except OverflowError:  # an int beyond float range
+        x = float("inf")
+    if not (np.isfinite(x) and x >= 0):
+        raise ValueError(f"{name}: must be a finite number >= 0, got {x:g}")
+    return x
 
 
 def _with_control_period(sc, control_period_s):
