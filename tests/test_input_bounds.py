@@ -7,7 +7,6 @@ import copy
 import os
 import tomllib
 import tracemalloc
-import warnings
 
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ from usbl_homing.scenario import (FIELD, Distribution, ScenarioError, load_scena
                                   preset_text, vehicle_text)
 from usbl_homing.usbl import ReceiverArray
 
-warnings.filterwarnings("ignore", category=UserWarning)  # near-limit and ballast notices
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")  # step, ballast notices
 
 
 def preset(name):
