@@ -3,7 +3,6 @@ the Gym env checked by the loader's own field table and step checks, [random] su
 perturbed plants, integers beyond 64 bits, deep nesting, vehicle files of the wrong shape,
 replay's time base, and the receiver array's set-up for 1,000 receivers."""
 
-import copy
 import os
 import tomllib
 import tracemalloc
