@@ -3,11 +3,9 @@ the Gym env checked by the loader's own field table and step checks, [random] su
 perturbed plants, integers beyond 64 bits, deep nesting, vehicle files of the wrong shape,
 replay's time base, and the receiver array's set-up for 1,000 receivers."""
 
-import copy
 import os
 import tomllib
 import tracemalloc
-import warnings
 
 import numpy as np
 import pytest
@@ -17,7 +15,7 @@ from usbl_homing.scenario import (FIELD, Distribution, ScenarioError, load_scena
                                   preset_text, vehicle_text)
 from usbl_homing.usbl import ReceiverArray
 
-warnings.filterwarnings("ignore", category=UserWarning)  # near-limit and ballast notices
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")  # step, ballast notices
 
 
 def preset(name):
@@ -145,6 +143,7 @@ def test_env_arguments_are_refused_naming_them():
                       (dict(max_range_m=-1.0), "^max_range_m:"),
                       (dict(w_progress="a"), "^w_progress: must be a finite number"),
                       (dict(w_effort=True), "^w_effort:"),
+                      (dict(w_progress=10 ** 400), "^w_progress: must be a finite number"),
                       (dict(w_arrival=np.inf), "^w_arrival:"),
                       (dict(control_period_s="0.1"), "^control_period_s: must be a number"),
                       (dict(control_period_s=5),
@@ -218,6 +217,15 @@ def test_fixed_uncertainty_factors_go_through_the_step_check():
         "linear_damping_factors": [1.1] * 6, "quadratic_damping_factors": [0.9] * 6}))
 
 
+def test_a_drawn_fraction_is_checked_at_its_fastest_corner():
+    """paper-1 at dt = 0.1 s: the nominal plant's fastest rate (K_p/J_xx, 2.13 1/s) gives
+    0.21; a fraction of 0.9 can draw J x 0.1 and K_p x 1.9, i.e. 4.0 > 2.785: refused."""
+    sim = {"dt_s": 0.1, "control_period_s": 0.1}
+    load_scenario(edited("paper-1", simulation=sim, uncertainty={"fraction": 0.2}))
+    one_line_refusal(edited("paper-1", simulation=sim, uncertainty={"fraction": 0.9}),
+                     "uncertainty.fraction = 0.9", "RK4")
+
+
 # ------------------------------------------------------------------ 14, 15, 16, 17: files
 
 def test_an_integer_beyond_64_bits_is_one_line_naming_the_key(tmp_path):
@@ -228,6 +236,10 @@ def test_an_integer_beyond_64_bits_is_one_line_naming_the_key(tmp_path):
     d = preset("paper-1")
     d["simulation"]["t_max_s"] = 10 ** 400  # a dict given in Python: the same check
     one_line_refusal(d, "simulation.t_max_s")
+    d["simulation"]["t_max_s"] = 10 ** 5000  # beyond what Python converts to text
+    one_line_refusal(d, "simulation.t_max_s", "about 5000 digits")
+    (tmp_path / "huge.toml").write_text(text.replace("1" + "0" * 400, "1" + "0" * 5000))
+    one_line_refusal(tmp_path / "huge.toml", "huge.toml", "64-bit")
 
 
 def test_an_integer_of_2_64_in_a_vehicle_files_full_tables_is_one_line(tmp_path):

@@ -78,7 +78,7 @@ def read_topics(path):
         kind = table.get("type")
         if kind not in EXTRACT[name]:
             raise ScenarioError(f"{name}.type: must be one of {', '.join(EXTRACT[name])}, got "
-                                f"{kind!r}")
+                                f"{kind!r:.80}")
         age = table.get("max_age_s", DEFAULT_MAX_AGE_S[name])
         if isinstance(age, bool) or not isinstance(age, (int, float)) or not (
                 np.isfinite(age) and 0 < age <= MAX_AGE_S):
