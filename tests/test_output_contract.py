@@ -157,10 +157,11 @@ def test_sigterm_during_run_writes_the_partial_run(tmp_path, monkeypatch):
     real = runner.simulate
     monkeypatch.setattr(runner, "simulate",
                         lambda *a, **k: started.set() or real(*a, **k))
-    src = tmp_path / "far.toml"  # 10 km to go: far longer than the signal takes
+    src = tmp_path / "far.toml"  # 400 km to go: 2e7 steps, far longer than the signal takes
     src.write_text(preset_text("paper-1").replace("position_ned_m = [500.0, 500.0, 500.0]",
-                                                  "position_ned_m = [9000.0, 5000.0, 500.0]")
-                   .replace("t_max_s = 1500.0", "t_max_s = 20000.0"))
+                                                  "position_ned_m = [3e5, 3e5, 500.0]")
+                   .replace("t_max_s = 1500.0", "t_max_s = 200000.0")
+                   .replace("log_every = 10 ", "log_every = 10000 "))
 
     def terminate():
         if started.wait(120):
@@ -182,7 +183,7 @@ def test_sigterm_during_run_writes_the_partial_run(tmp_path, monkeypatch):
     assert code == 130
     assert time.time() - t < 60  # stopped, not run to its end
     summary = json.loads((tmp_path / "d" / "summary.json").read_text())
-    assert summary["status"] == "interrupted" and summary["t_final"] < 20000.0
+    assert summary["status"] == "interrupted" and summary["t_final"] < 200000.0
     assert temporaries(tmp_path) == []
 
 
