@@ -629,7 +629,12 @@ def _run_dask(inp, items, keep, log_period, chunk_size, client, take, stop,
                 continue
             for fut in batch:
                 try:
-                    out = fut.result()
+                    # a result lost with its worker after the future was reported done is
+                    # recomputed: the future is pending again, and is waited for again
+                    out = fut.result(timeout=1.0)
+                except TimeoutError:
+                    pending.add(fut)
+                    continue
                 except Exception as exc:  # noqa: BLE001 - KilledWorker, lost scheduler, ...
                     raise CampaignStopped(f"a chunk of runs failed on the cluster ({exc!r}); "
                                           "the finished rows are kept") from None
