@@ -18,10 +18,10 @@ from collections import namedtuple
 import numpy as np
 
 from ._jit import njit, njit_internal
-from . import vec3 as V
-from .rotations import (cross, dot3, matvec, minimal_rotation, norm3, quat_continuous,
-                        quat_of_frame)
-from .vec3 import axpy
+from .vehicle import eq2_terms_of
+from . import geometry as G
+from .geometry import (axpy, cross_arr, dot, matvec, minimal_rotation, norm, quat_continuous,
+                       quat_of_frame)
 
 # k1 (1/s), K2 (3x3, 1/s), K3 (3x3, 1/s), V_d (m/s), and the largest estimated current speed
 # the law accepts, as a fraction of V_d (the estimate guard of Section V-C; ``guard_current``).
@@ -33,8 +33,8 @@ def frame_E(d):
     """Rotation from {E} to {B} (Section V-A): x along d, y along i_x × d, z along
     d × (i_x × d); I for d = i_x and diag(-1, 1, -1) for d = -i_x."""
     ix = np.array([1.0, 0.0, 0.0])
-    y = cross(ix, d)
-    ny = norm3(y)
+    y = cross_arr(ix, d)
+    ny = norm(y)
     R = np.zeros((3, 3))
     if ny == 0.0:
         if d[0] > 0.0:
@@ -44,8 +44,8 @@ def frame_E(d):
         R[2, 2] = -1.0
         return R
     y = y / ny
-    z = cross(d, y)
-    z = z / norm3(z)
+    z = cross_arr(d, y)
+    z = z / norm(z)
     for i in range(3):
         R[i, 0] = d[i]
         R[i, 1] = y[i]
@@ -71,9 +71,9 @@ def reference_velocity_frame_E(d, v_c, Vd):
 @njit
 def _reference_velocity(d, v_c, Vd):
     """Tuple form of ``reference_velocity``: (v_r^O, s, v_c⊥)."""
-    c_perp = axpy(-V.dot(d, v_c), d, v_c)
-    s = np.sqrt(Vd * Vd - V.dot(c_perp, c_perp))
-    return V.sub(V.scale(s, d), c_perp), s, c_perp
+    c_perp = axpy(-G.dot(d, v_c), d, v_c)
+    s = np.sqrt(Vd * Vd - G.dot(c_perp, c_perp))
+    return G.sub(G.scale(s, d), c_perp), s, c_perp
 
 
 @njit
@@ -82,22 +82,22 @@ def reference_velocity(d, v_c, Vd):
     vector as ``reference_velocity_frame_E`` (|v_r^O| = V_d, v_r^O + v_c ∥ d, Appendix G),
     written without {E}, whose axes are ill-conditioned near d = i_x where the vehicle ends.
     Returns (v_r^O, s, v_c⊥)."""
-    vro, s, c_perp = _reference_velocity(V.tup(d), V.tup(v_c), Vd)
-    return V.arr(vro), s, V.arr(c_perp)
+    vro, s, c_perp = _reference_velocity(G.tup(d), G.tup(v_c), Vd)
+    return G.arr(vro), s, G.arr(c_perp)
 
 
 @njit
 def _guard_current(v_c, c_rate, c_accel, Vd, limit):
     """Tuple form of ``guard_current``, also scaling the second rate (approximately: the
     guarded law is not exact anyway). Returns (v_c, c_rate, c_accel, guarded)."""
-    n = V.norm(v_c)
+    n = G.norm(v_c)
     cap = limit * Vd
     if n <= cap:
         return v_c, c_rate, c_accel, False
-    u = V.scale(1.0 / n, v_c)
+    u = G.scale(1.0 / n, v_c)
     k = cap / n
-    return (V.scale(cap, u), V.scale(k, axpy(-V.dot(u, c_rate), u, c_rate)),
-            V.scale(k, axpy(-V.dot(u, c_accel), u, c_accel)), True)
+    return (G.scale(cap, u), G.scale(k, axpy(-G.dot(u, c_rate), u, c_rate)),
+            G.scale(k, axpy(-G.dot(u, c_accel), u, c_accel)), True)
 
 
 @njit
@@ -106,8 +106,8 @@ def guard_current(v_c, c_rate, Vd, limit):
     estimate with |v̂_c| > limit V_d is scaled back onto that sphere, and its rate keeps only
     the part tangent to it, scaled alike (the rate of the scaled vector). Returns
     (v_c used, its rate, guarded). Rates as the law takes them: see ``law_core``."""
-    a, b, _, g = _guard_current(V.tup(v_c), V.tup(c_rate), (0.0, 0.0, 0.0), Vd, limit)
-    return V.arr(a), V.arr(b), g
+    a, b, _, g = _guard_current(G.tup(v_c), G.tup(c_rate), (0.0, 0.0, 0.0), Vd, limit)
+    return G.arr(a), G.arr(b), g
 
 
 @njit
@@ -120,8 +120,8 @@ def initial_free_direction(d0, R, level):
     R0 [0, 1, 0]ᵀ with R0 the smallest rotation taking i_x to d(t0)."""
     if level:
         d_ned = matvec(R, d0)
-        y = cross(np.array([0.0, 0.0, 1.0]), d_ned)
-        n = norm3(y)
+        y = cross_arr(np.array([0.0, 0.0, 1.0]), d_ned)
+        n = norm(y)
         if n > 1e-6:
             out = np.empty(3)
             for i in range(3):
@@ -138,79 +138,74 @@ def law_core(d, rho, v_r, v_c, c_rate, c_accel, omega, R, d2, q_ref, gains, veh,
     compiled loop calls, so that it allocates nothing."""
     Vd = gains.Vd
     guarded = False
-    if guard or V.norm(v_c) >= Vd:  # estimates; a known current only outside App. G's domain
+    if guard or G.norm(v_c) >= Vd:  # estimates; a known current only outside App. G's domain
         v_c, c_rate, c_accel, guarded = _guard_current(v_c, c_rate, c_accel, Vd,
                                                        gains.current_limit)
-    v = V.add(v_r, v_c)  # velocity over ground, body frame
-    vc_dot = V.sub(c_rate, V.cross(omega, v_c))  # v̇_c = -S(ω)v_c + Rᵀċ, (65) generalised
+    v = G.add(v_r, v_c)  # velocity over ground, body frame
+    vc_dot = G.sub(c_rate, G.cross(omega, v_c))  # v̇_c = -S(ω)v_c + Rᵀċ, (65) generalised
 
     # v_r^O (Sec. V-A, App. G) and the induced rotation ω_l: (78) generalised to a current
     # that varies in NED (docs/theory-currents.md): ω_l = -(1/V_d²) v_r^O × P y with
     # y = (|v_r^O + v_c|/ρ) v + Rᵀċ and P y = y - ((v_r^O)ᵀy / (v_r^O)ᵀd) d; Rᵀċ = 0 is (78).
     vro, s, c_perp = _reference_velocity(d, v_c, Vd)
-    n = s + V.dot(d, v_c)  # |v_r^O + v_c|, as v_r^O + v_c = n d (62)
+    n = s + G.dot(d, v_c)  # |v_r^O + v_c|, as v_r^O + v_c = n d (62)
     y = axpy(n / rho, v, c_rate)
-    beta = V.dot(vro, y) / s  # (v_r^O)ᵀ y / (v_r^O)ᵀ d, with (v_r^O)ᵀ d = s
+    beta = G.dot(vro, y) / s  # (v_r^O)ᵀ y / (v_r^O)ᵀ d, with (v_r^O)ᵀ d = s
     w = axpy(-beta, d, y)  # P y
     ivd2 = 1.0 / (Vd * Vd)
-    vro_x_w = V.cross(vro, w)
-    omega_l = V.scale(-ivd2, vro_x_w)
-    omega_g = V.sub(omega_l, omega)
+    vro_x_w = G.cross(vro, w)
+    omega_l = G.scale(-ivd2, vro_x_w)
+    omega_g = G.sub(omega_l, omega)
 
     # R_e from (6)/(20): first column v_r^O / V_d, second d2 projected and normalised.
-    r1 = V.scale(1.0 / Vd, vro)
-    d2p = axpy(-V.dot(d2, r1), r1, d2)
-    d2p = V.scale(1.0 / V.norm(d2p), d2p)
-    r3 = V.cross(r1, d2p)
+    r1 = G.scale(1.0 / Vd, vro)
+    d2p = axpy(-G.dot(d2, r1), r1, d2)
+    d2p = G.scale(1.0 / G.norm(d2p), d2p)
+    r3 = G.cross(r1, d2p)
     q = quat_continuous(quat_of_frame(r1, d2p, r3), q_ref)  # R_e = [r1, d2p, r3], Remark 1
 
     # Error variables (8), (9), (12) and the first line of (11)/(21).
     z1 = v_r[0] - Vd
     q0 = q[0]
     z3 = (q[1], q[2], q[3])
-    g_v = V.scale(veh.B - veh.W, V.row(R, 2))  # g_v(R) = Rᵀ [0, 0, B - W]
-    bracket = V.add(V.add(V.cross(omega, V.mv(veh.M, v_r)), drag(v_r, veh.lin, veh.quad, 0)),
-                    g_v)
-    tau_u = (V.dot(V.row(veh.Minv, 0), bracket) - gains.k1 * z1) / veh.Minv[0, 0]  # (11), (21)
+    # the forces of (2) but the inputs: bracket = f_v = S(ω)M v_r + D_v v_r + g_v, and f_ω
+    bracket, f_w = eq2_terms_of(v_r, omega, G.row(R, 2), veh)
+    tau_u = (G.dot(G.row(veh.Minv, 0), bracket) - gains.k1 * z1) / veh.Minv[0, 0]  # (11), (21)
 
-    omega_d = V.add(V.mv(gains.K2, z3), omega_l)
-    z4 = V.sub(omega, omega_d)
+    omega_d = G.add(G.mv(gains.K2, z3), omega_l)
+    z4 = G.sub(omega, omega_d)
 
     # ω̇_d = K2 ż3 + ω̇_l (the paper omits it; here it is differentiated analytically).
     if use_accel:
         vr_dot = accel
     else:  # the first line of (2) / (17), M v̇_r = -bracket + b_v τ_u, with τ_u just computed
-        vr_dot = V.mv(veh.Minv, (tau_u - bracket[0], -bracket[1], -bracket[2]))
-    v_dot = V.add(vr_dot, vc_dot)
-    d_dot = V.add(V.neg(V.cross(omega, d)),
-                  V.scale(1.0 / rho, axpy(V.dot(d, v), d, V.neg(v))))  # (37)
-    rho_dot = -V.dot(d, v)  # (36)
-    dvc = V.dot(d, v_c)
-    c_perp_dot = V.sub(V.sub(vc_dot, V.scale(V.dot(d_dot, v_c) + V.dot(d, vc_dot), d)),
-                       V.scale(dvc, d_dot))
-    s_dot = -V.dot(c_perp, c_perp_dot) / s
-    vro_dot = V.sub(V.add(V.scale(s_dot, d), V.scale(s, d_dot)), c_perp_dot)
-    n_dot = s_dot + V.dot(d_dot, v_c) + V.dot(d, vc_dot)
-    c_rate_dot = V.sub(c_accel, V.cross(omega, c_rate))  # d/dt (Rᵀċ) = -S(ω)Rᵀċ + Rᵀc̈
-    y_dot = V.add(V.add(V.scale(n_dot / rho - n * rho_dot / (rho * rho), v),
-                        V.scale(n / rho, v_dot)), c_rate_dot)
-    beta_dot = (V.dot(vro_dot, y) + V.dot(vro, y_dot)) / s - V.dot(vro, y) * s_dot / (s * s)
-    w_dot = V.sub(V.sub(y_dot, V.scale(beta_dot, d)), V.scale(beta, d_dot))
-    omega_l_dot = V.scale(-ivd2, V.add(V.cross(vro_dot, w), V.cross(vro, w_dot)))
-    z3_dot = V.scale(0.5, V.add(V.scale(q0, omega_g), V.cross(omega_g, z3)))  # (10)
-    omega_d_dot = V.add(V.mv(gains.K2, z3_dot), omega_l_dot)
+        vr_dot = G.mv(veh.Minv, (tau_u - bracket[0], -bracket[1], -bracket[2]))
+    v_dot = G.add(vr_dot, vc_dot)
+    d_dot = G.add(G.neg(G.cross(omega, d)),
+                  G.scale(1.0 / rho, axpy(G.dot(d, v), d, G.neg(v))))  # (37)
+    rho_dot = -G.dot(d, v)  # (36)
+    dvc = G.dot(d, v_c)
+    c_perp_dot = G.sub(G.sub(vc_dot, G.scale(G.dot(d_dot, v_c) + G.dot(d, vc_dot), d)),
+                       G.scale(dvc, d_dot))
+    s_dot = -G.dot(c_perp, c_perp_dot) / s
+    vro_dot = G.sub(G.add(G.scale(s_dot, d), G.scale(s, d_dot)), c_perp_dot)
+    n_dot = s_dot + G.dot(d_dot, v_c) + G.dot(d, vc_dot)
+    c_rate_dot = G.sub(c_accel, G.cross(omega, c_rate))  # d/dt (Rᵀċ) = -S(ω)Rᵀċ + Rᵀc̈
+    y_dot = G.add(G.add(G.scale(n_dot / rho - n * rho_dot / (rho * rho), v),
+                        G.scale(n / rho, v_dot)), c_rate_dot)
+    beta_dot = (G.dot(vro_dot, y) + G.dot(vro, y_dot)) / s - G.dot(vro, y) * s_dot / (s * s)
+    w_dot = G.sub(G.sub(y_dot, G.scale(beta_dot, d)), G.scale(beta, d_dot))
+    omega_l_dot = G.scale(-ivd2, G.add(G.cross(vro_dot, w), G.cross(vro, w_dot)))
+    z3_dot = G.scale(0.5, G.add(G.scale(q0, omega_g), G.cross(omega_g, z3)))  # (10)
+    omega_d_dot = G.add(G.mv(gains.K2, z3_dot), omega_l_dot)
 
-    # u_ω, eq. (13) / (22): g_ω(R) = S(r_B) Rᵀ [0, 0, B].
-    g_w = V.cross(V.tup(veh.r_B), V.scale(veh.B, V.row(R, 2)))
-    inner = V.sub(V.add(omega_d_dot, z3), V.mv(gains.K3, z4))
-    u_omega = V.add(V.add(V.add(V.cross(v_r, V.mv(veh.M, v_r)),
-                                V.cross(omega, V.mv(veh.J, omega))),
-                          V.add(drag(omega, veh.lin, veh.quad, 3), g_w)),
-                    V.mv(veh.J, inner))
+    # u_ω, eq. (13) / (22): f_ω + J (ω̇_d + z3 - K3 z4).
+    inner = G.sub(G.add(omega_d_dot, z3), G.mv(gains.K3, z4))
+    u_omega = G.add(f_w, G.mv(veh.J, inner))
 
     tau = (tau_u, u_omega[0], u_omega[1], u_omega[2])
     z = (z1, q0 - 1.0, z3[0], z3[1], z3[2], z4[0], z4[1], z4[2])
-    V2 = 0.5 * z1 * z1 + z[1] * z[1] + V.dot(z3, z3) + 0.5 * V.dot(z4, z4)
+    V2 = 0.5 * z1 * z1 + z[1] * z[1] + G.dot(z3, z3) + 0.5 * G.dot(z4, z4)
     return tau, omega_g, q, z, V2, omega_d, omega_d_dot, guarded
 
 
@@ -231,15 +226,15 @@ def homing_law(d, rho, v_r, v_c, c_rate, c_accel, omega, R, d2, q_ref, gains, ve
     Internal state: ``d2``, ``q_ref``. ``veh``: the law's (nominal) vehicle parameters.
 
     Returns ``(tau, omega_g, q, z, V2, omega_d, omega_d_dot, guarded)``: tau = [τ_u, τ_p, τ_q,
-    τ_r]; ḋ2 = ω_g × d2; q the error quaternion; z = [z1, z2, z3 (3), z4 (3)]; V2 of Sec. IV.
+    τ_r]; ḋ2 = ω_g × d2; q the error quaternion; z = [z1, z2, z3 (3), z4 (3)]; V2 of Sec. IG.
     (Vectors are tuples inside: see ``vec3``.)
     """
     tau, omega_g, q, z, V2, omega_d, omega_d_dot, guarded = law_core(
-        V.tup(d), rho, V.tup(v_r), V.tup(v_c), V.tup(c_rate), V.tup(c_accel), V.tup(omega), R,
-        V.tup(d2), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), gains, veh, V.tup(accel),
+        G.tup(d), rho, G.tup(v_r), G.tup(v_c), G.tup(c_rate), G.tup(c_accel), G.tup(omega), R,
+        G.tup(d2), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), gains, veh, G.tup(accel),
         use_accel, guard)
     tau_a, q_a, z_a = law_arrays(tau, q, z)
-    return tau_a, V.arr(omega_g), q_a, z_a, V2, V.arr(omega_d), V.arr(omega_d_dot), guarded
+    return tau_a, G.arr(omega_g), q_a, z_a, V2, G.arr(omega_d), G.arr(omega_d_dot), guarded
 
 
 @njit
@@ -257,13 +252,6 @@ def law_arrays(tau, q, z):
 
 
 @njit
-def drag(x, lin, quad, k):
-    """D(x) x for the three axes starting at ``k`` of the damping lists (items 5-6 after 2)."""
-    return ((lin[k] + quad[k] * abs(x[0])) * x[0], (lin[k + 1] + quad[k + 1] * abs(x[1])) * x[1],
-            (lin[k + 2] + quad[k + 2] * abs(x[2])) * x[2])
-
-
-@njit
 def error_dynamics(z, gains):
     """The closed-loop error system of Appendix E (autonomous, whatever the vehicle)."""
     z1 = z[0]
@@ -273,7 +261,7 @@ def error_dynamics(z, gains):
     a = matvec(gains.K2, z3) + z4
     dz = np.empty(8)
     dz[0] = -gains.k1 * z1
-    dz[1] = 0.5 * (dot3(z3, matvec(gains.K2, z3)) + dot3(z3, z4))
-    dz[2:5] = -0.5 * ((z2 + 1.0) * a + cross(a, z3))
+    dz[1] = 0.5 * (dot(z3, matvec(gains.K2, z3)) + dot(z3, z4))
+    dz[2:5] = -0.5 * ((z2 + 1.0) * a + cross_arr(a, z3))
     dz[5:8] = z3 - matvec(gains.K3, z4)
     return dz

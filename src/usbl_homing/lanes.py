@@ -23,7 +23,8 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import borrowed, njit, njit_simd, quotient
+from ._jit import borrowed, njit, njit_simd
+from .geometry import renormalize_quat_at
 from .plant_full import ACT_FINS, N_SCRATCH, PLANT_FULL, allocate, move_fins, rk4_full_inplace
 from .sensors import M_EFFORT, M_PATH, M_PEAK
 from .simulation import (A_PATH, A_RHO, A_V2, C_STATUS, C_STEP, TIME_OUT,
@@ -99,7 +100,9 @@ def rk4_lanes(S, k, n, dt):
     """One RK4 step of the reduced plant (vehicle.plant_rates_at, eqs. 1-2) for the lanes in
     slots [0, n) of block S, with each lane's command and current held: the arithmetic of
     ``simulation.rk4_plant_inplace``, lane-wise. Rates go to ``k``; every loop over lanes
-    reads S and writes one array, so it compiles to SIMD."""
+    reads S and writes one array, so it compiles to SIMD. Not ``rk4.rk4_inplace``: that
+    scaffold calls its rate function once per state, and the lane loop must be the
+    innermost loop of every stage for the block to vectorise."""
     L = LANES
     for i in range(N_PLANT):
         for j in range(n):
@@ -119,12 +122,7 @@ def rk4_lanes(S, k, n, dt):
         for j in range(n):
             S[(R_X + i) * L + j] += dt / 6.0 * S[(R_ACC + i) * L + j]
     for j in range(n):
-        qn = np.sqrt(S[(R_X + 3) * L + j] * S[(R_X + 3) * L + j]
-                     + S[(R_X + 4) * L + j] * S[(R_X + 4) * L + j]
-                     + S[(R_X + 5) * L + j] * S[(R_X + 5) * L + j]
-                     + S[(R_X + 6) * L + j] * S[(R_X + 6) * L + j])
-        for i in range(3, 7):
-            S[(R_X + i) * L + j] = quotient(S[(R_X + i) * L + j], qn)
+        renormalize_quat_at(S, (R_X + 3) * L + j, L)
 
 
 @njit_simd

@@ -25,6 +25,7 @@ from importlib import resources
 import numpy as np
 
 from ._jit import njit, njit_inline
+from .rk4 import rk4_inplace
 from .vehicle import N_PLANT, ParameterError, kinematics_into
 
 PLANT_REDUCED = 0
@@ -621,25 +622,18 @@ def full_derivative(x, tau6, fins, eps_on, fa, current_ned):
 
 
 @njit
+def _full_rate(t, x, out, args):
+    """ẋ of the full plant for ``rk4.rk4_inplace``: args = (τ6, fins, eps_on, fa, v_c, s)."""
+    tau6, fins, eps_on, fa, current_ned, s = args
+    full_rates(x, tau6, fins, eps_on, fa, current_ned, out, s)
+
+
+@njit
 def rk4_full_inplace(x, tau6, fins, eps_on, dt, fa, current_ned, work, s):
     """One RK4 step of the full plant in place, inputs and fin angles held (as
     simulation.rk4_plant_inplace); ``work`` (5, 13) and ``s`` (N_SCRATCH) are scratch."""
-    acc, k, xt = work[0], work[1], work[4]
-    for i in range(N_PLANT):
-        xt[i] = x[i]
-        acc[i] = 0.0
-    for stage in range(4):
-        full_rates(xt, tau6, fins, eps_on, fa, current_ned, k, s)
-        weight = 1.0 if (stage == 0 or stage == 3) else 2.0
-        h = 0.5 * dt if stage < 2 else dt
-        for i in range(N_PLANT):
-            acc[i] += weight * k[i]
-            xt[i] = x[i] + h * k[i]
-    for i in range(N_PLANT):
-        x[i] += dt / 6.0 * acc[i]
-    n = np.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
-    for i in range(3, 7):
-        x[i] /= n
+    rk4_inplace(_full_rate, 0.0, x, N_PLANT, dt, False, work[2], work[1], work[0], work[4],
+                (tau6, fins, eps_on, fa, current_ned, s))
 
 
 @njit

@@ -11,7 +11,7 @@ import numpy as np
 
 from .baselines import LAWS, default_baseline_gains
 from .homing import GainArrays, guard_current, initial_free_direction, reference_velocity
-from .rotations import matTvec, quat_normalize, rotmat_from_euler_zyx, rotmat_to_quat
+from .geometry import matTvec, quat_normalize, rotmat_from_euler_zyx, rotmat_to_quat
 from .lanes import LANES, advance_lanes, lane_state, new_batch
 from .simulation import (BELIEVED_INSIDE, C_STATUS, C_STEP, COLUMNS, CURRENT_MODES,
                          ESTIMATE_RATES, MODES, N_STATE, NOT_FINITE, RUNNING, SAMPLED, TIME_OUT,

@@ -11,10 +11,11 @@ from collections import namedtuple
 
 import numpy as np
 
-from . import vec3 as V
+from . import geometry as G
 from ._jit import njit, quotient
-from .rotations import (euler_zyx_tuple, matTvec, norm3, quat_to_rotmat, quat_to_rotmat_into,
-                        rotmat_entries, rotmat_from_euler_zyx_into)
+from .geometry import (euler_zyx_tuple, matTvec, norm, quat_to_rotmat, quat_to_rotmat_into,
+                       rotmat_entries, rotmat_from_euler_zyx_into)
+from .rk4 import rk4_pair
 from .usbl import (estimate_position, measure, position_from_direction_t, times_into,
                    times_product)
 from .vehicle import linear_acceleration
@@ -113,7 +114,7 @@ def onboard_measurements(X, tau, s, veh, rng):
     """``onboard_measurements_into`` as new arrays: (v_r, ω, R_m, accel)."""
     R_m = np.empty((3, 3))
     v_r, omega, accel = onboard_measurements_into(X, tau, s, veh, rng, R_m)
-    return V.arr(v_r), V.arr(omega), R_m, V.arr(accel)
+    return G.arr(v_r), G.arr(omega), R_m, G.arr(accel)
 
 
 @njit
@@ -141,7 +142,7 @@ def usbl_fix_into(X, rho_ping, target, s, usbl, ut, rng, t):
     e_true = true_position_body_t(X, target)
     m = ut.mount
     e_a = (e_true[0] - m[0], e_true[1] - m[1], e_true[2] - m[2])
-    rho_a = norm3(e_a) if rho_ping < 0.0 else rho_ping
+    rho_a = norm(e_a) if rho_ping < 0.0 else rho_ping
     if s.noisy:
         times_into(e_a, ut, t)
         if s.toa_sigma > 0:
@@ -153,13 +154,13 @@ def usbl_fix_into(X, rho_ping, target, s, usbl, ut, rng, t):
         rho_meas = usbl.sound_speed * travel
         e = position_from_direction_t(times_product(usbl.GB, t), rho_meas, usbl.mount)[0]
     else:
-        delta, _ = measure(V.arr(e_true), ut)
+        delta, _ = measure(G.arr(e_true), ut)
         rho_meas = rho_a * (usbl.sound_speed / ut.sound_speed)
-        e = V.tup(estimate_position(delta, rho_meas, usbl)[0])
+        e = G.tup(estimate_position(delta, rho_meas, usbl)[0])
     outlier = False
     if s.p_outlier > 0 and rng.random() < s.p_outlier:
         u = (rng.standard_normal(), rng.standard_normal(), rng.standard_normal())
-        n = norm3(u)
+        n = norm(u)
         e = (e[0] + s.outlier_m * u[0] / n, e[1] + s.outlier_m * u[1] / n,
              e[2] + s.outlier_m * u[2] / n)
         outlier = True
@@ -171,7 +172,7 @@ def usbl_fix(X, rho_ping, target, s, usbl, ut, rng):
     """``usbl_fix_into`` with new arrays: (e, is_outlier)."""
     e, outlier = usbl_fix_into(X, rho_ping, target, s, usbl, ut, rng,
                                np.empty(ut.receivers.shape[0]))
-    return V.arr(e), outlier
+    return G.arr(e), outlier
 
 
 @njit
@@ -183,12 +184,12 @@ def gate_accepts(e_fix, e_pred, s, sound_speed):
     (V_S σ_range)² d dᵀ (common mode). ``s``: the SensorConfig; ``sound_speed``: assumed.
     Vectors as arrays or tuples; 3x3 matrices as tuples of rows, nothing allocated."""
     nu = (e_fix[0] - e_pred[0], e_fix[1] - e_pred[1], e_fix[2] - e_pred[2])
-    rho = norm3(e_pred)
+    rho = norm(e_pred)
     d = (quotient(e_pred[0], rho), quotient(e_pred[1], rho), quotient(e_pred[2], rho))
     P = ((1.0 - d[0] * d[0], 0.0 - d[0] * d[1], 0.0 - d[0] * d[2]),
          (0.0 - d[1] * d[0], 1.0 - d[1] * d[1], 0.0 - d[1] * d[2]),
          (0.0 - d[2] * d[0], 0.0 - d[2] * d[1], 1.0 - d[2] * d[2]))
-    PCP = V.mm(V.mm(P, V.rows(s.dir_cov)), P)
+    PCP = G.mm(G.mm(P, G.rows(s.dir_cov)), P)
     sr = sound_speed * s.range_time_sigma
     f = s.gate_floor_m * s.gate_floor_m
     S = ((_covariance_entry(rho, PCP, sr, d, 0, 0) + f, _covariance_entry(rho, PCP, sr, d, 0, 1),
@@ -197,7 +198,7 @@ def gate_accepts(e_fix, e_pred, s, sound_speed):
           _covariance_entry(rho, PCP, sr, d, 1, 2)),
          (_covariance_entry(rho, PCP, sr, d, 2, 0), _covariance_entry(rho, PCP, sr, d, 2, 1),
           _covariance_entry(rho, PCP, sr, d, 2, 2) + f))
-    q = V.dot(nu, V.solve(S, nu))
+    q = G.dot(nu, G.solve(S, nu))
     return q <= s.gate_sigmas * s.gate_sigmas
 
 
@@ -230,8 +231,10 @@ def saturate_inplace(tau, s):
 
 
 @njit
-def _dead_reckoning_rate(e, v_c, v_r, omega):
-    return (V.sub(V.neg(V.add(v_r, v_c)), V.cross(omega, e)), V.neg(V.cross(omega, v_c)))
+def _dead_reckoning_rate(e, v_c, stage, args):
+    """(ė, v̇_c) of the dead reckoning (``predict_step_t``); args = (v_r, ω), held."""
+    v_r, omega = args
+    return (G.sub(G.neg(G.add(v_r, v_c)), G.cross(omega, e)), G.neg(G.cross(omega, v_c)))
 
 
 @njit
@@ -239,18 +242,13 @@ def predict_step_t(a, b, v_r, omega, dt):
     """Dead reckoning of the target position between fixes: ė = -v_r - v_c - S(ω)e, with the
     current the law uses, constant in NED (v̇_c = -S(ω)v_c); RK4 with v_r, ω held, from
     e = a, v_c = b (tuples). Returns (ê, v_c) after ``dt`` as tuples."""
-    h = 0.5 * dt
-    ka1, kb1 = _dead_reckoning_rate(a, b, v_r, omega)
-    ka2, kb2 = _dead_reckoning_rate(V.axpy(h, ka1, a), V.axpy(h, kb1, b), v_r, omega)
-    ka3, kb3 = _dead_reckoning_rate(V.axpy(h, ka2, a), V.axpy(h, kb2, b), v_r, omega)
-    ka4, kb4 = _dead_reckoning_rate(V.axpy(dt, ka3, a), V.axpy(dt, kb3, b), v_r, omega)
-    return V.rk4_combine(a, b, ka1, kb1, ka2, kb2, ka3, kb3, ka4, kb4, dt)
+    return rk4_pair(_dead_reckoning_rate, a, b, dt, (v_r, omega))
 
 
 @njit
 def predict_step(xo, v_r, omega, v_c, dt):
     """``predict_step_t`` on arrays: [ê, v_c] after ``dt`` as a new array."""
-    a, b = predict_step_t((xo[0], xo[1], xo[2]), V.tup(v_c), V.tup(v_r), V.tup(omega), dt)
+    a, b = predict_step_t((xo[0], xo[1], xo[2]), G.tup(v_c), G.tup(v_r), G.tup(omega), dt)
     out = np.empty(6)
     for i in range(3):
         out[i] = a[i]

@@ -19,12 +19,13 @@ from collections import namedtuple
 import numpy as np
 
 from ._jit import borrowed, njit, njit_inline, njit_internal, quotient, record
-from . import vec3 as V
+from . import geometry as G
 from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
 from .homing import _guard_current, law_arrays, law_core
 from .observer import observer_rate, observer_step_t
-from .rotations import (euler_zyx_tuple, norm3, quat_to_rotmat,
-                        quat_to_rotmat_into, rotate_tuple)
+from .rk4 import rk4_inplace
+from .geometry import (euler_zyx_tuple, norm, quat_to_rotmat, quat_to_rotmat_into,
+                       rotate_tuple)
 from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED,
                       M_PATH, M_PEAK, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
                       M_T_REACH, M_USED, N_LINK, N_METRICS, gate_accepts,
@@ -192,7 +193,7 @@ def current_derivatives(t, table):
 def current_at(t, table):
     """``current_derivatives`` as arrays: (v_c, v̇_c, v̈_c) in NED at time t."""
     c, c_dot, c_ddot = current_derivatives(t, table)
-    return V.arr(c), V.arr(c_dot), V.arr(c_ddot)
+    return G.arr(c), G.arr(c_dot), G.arr(c_ddot)
 
 
 @njit_inline
@@ -202,7 +203,7 @@ def sense_into(X, target, usbl, R, times):
     ``times``, scratch for the spherical model's times of arrival). Returns (e, d, rho).
     Inlined, with the fix, into its one call in the continuous loop (``evaluate_fields``)."""
     quat_to_rotmat_into((X[3], X[4], X[5], X[6]), R)
-    e_true = V.mtv(R, (target[0] - X[0], target[1] - X[1], target[2] - X[2]))
+    e_true = G.mtv(R, (target[0] - X[0], target[1] - X[1], target[2] - X[2]))
     return fix_from_geometry(e_true, usbl, times)
 
 
@@ -211,7 +212,7 @@ def sense(X, target, usbl):
     """``sense_into`` with new arrays: (R, e, d, rho, v_r, omega)."""
     R = np.empty((3, 3))
     e, d, rho = sense_into(X, target, usbl, R, np.empty(usbl.receivers.shape[0]))
-    return R, V.arr(e), V.arr(d), rho, X[7:10].copy(), X[10:13].copy()
+    return R, G.arr(e), G.arr(d), rho, X[7:10].copy(), X[10:13].copy()
 
 
 @njit
@@ -230,7 +231,7 @@ def current_for_law(t, X, R, omega, e, current_mode, estimate_rate, table):
     zero = (0.0, 0.0, 0.0)
     if current_mode == CURRENT_KNOWN:  # Section V-A, and its rates when it varies
         c, c_dot, c_ddot = current_derivatives(t, table)
-        return V.mtv(R, c), V.mtv(R, c_dot), V.mtv(R, c_ddot), False
+        return G.mtv(R, c), G.mtv(R, c_dot), G.mtv(R, c_ddot), False
     if current_mode == CURRENT_OBSERVER:
         v_c = (X[19], X[20], X[21])
         if estimate_rate == RATE_OBSERVER:
@@ -238,7 +239,7 @@ def current_for_law(t, X, R, omega, e, current_mode, estimate_rate, table):
             # taken as constant in NED for ω̇_d (Rᵀc̈ = 0: by (26), d/dt(Rẽ) = -R(k_obs ẽ + ṽ_c)
             # and ṽ_c ≈ -k_obs ẽ once ẽ follows ṽ_c; docs/theory-currents.md).
             e_til = (e[0] - X[16], e[1] - X[17], e[2] - X[18])
-            return v_c, V.neg(e_til), zero, True
+            return v_c, G.neg(e_til), zero, True
         # Certainty equivalence (27): v̂_c treated as the constant current it estimates.
         return v_c, zero, zero, True
     return zero, zero, zero, False
@@ -252,7 +253,7 @@ def keep_belief(aux, e, fresh, guarded, v_c, gains):
         aux[A_E + i] = e[i]
     aux[A_FRESH] = 1.0 if fresh else 0.0
     aux[A_GUARDED] = 1.0 if guarded else 0.0
-    used = V.tup(v_c)
+    used = G.tup(v_c)
     if guarded:  # the law scaled it back (an estimate, or a known current beyond V_d)
         zero = (0.0, 0.0, 0.0)
         used = _guard_current(used, zero, zero, gains.Vd, gains.current_limit)[0]
@@ -330,7 +331,7 @@ def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rat
             fw[F_VC + i] = vc[i]
         full_rates(X, fw[F_TAU6:F_FINS], fw[F_FINS:F_VC], False, full, fw[F_VC:F_SCRATCH],
                    out, fw[F_SCRATCH:])
-    d2_rate = V.cross(omega_g, d2)
+    d2_rate = G.cross(omega_g, d2)
     for i in range(3):
         out[13 + i] = d2_rate[i]
     if current_mode == CURRENT_OBSERVER:
@@ -352,7 +353,7 @@ def evaluate(t, X, q_ref, cfg):
     tau, q, z, V2, rho, e, guarded, v_c = evaluate_into(t, X, q_ref, cfg, w.k1, w.R, w.times,
                                                         w.full)
     tau_a, q_a, z_a = law_arrays(tau, q, z)
-    return w.k1, tau_a, q_a, z_a, V2, rho, V.arr(e), guarded, V.arr(v_c)
+    return w.k1, tau_a, q_a, z_a, V2, rho, G.arr(e), guarded, G.arr(v_c)
 
 
 @njit
@@ -376,15 +377,14 @@ def rk4_closed_loop_inplace(t, X, q_ref, dt, cfg, w):
                         cfg.veh_plant.flat, None, w)
 
 
-@njit_inline
-def rk4_finish(x, acc, n, dt):
-    """The end of an RK4 step in place: x[:n] += dt/6 (k1 + 2 k2 + 2 k3 + k4), ``acc`` the
-    weighted sum, then the quaternion x[3:7] renormalised."""
-    for i in range(n):
-        x[i] += dt / 6.0 * acc[i]
-    q = np.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
-    for i in range(3, 7):
-        x[i] = quotient(x[i], q)
+@njit_internal
+def _closed_loop_rate(t, x, out, args):
+    """Ẋ of the continuous closed loop for the RK4 scaffold (``rk4.rk4_inplace``): the
+    LoopConfig fields of ``evaluate_fields`` and its scratch, as ``args``."""
+    (q_ref, target, usbl, table, current_mode, estimate_rate, k_obs, gains, veh_law,
+     plant_params, full, R, times, fw) = args
+    evaluate_fields(t, x, q_ref, target, usbl, table, current_mode, estimate_rate, k_obs,
+                    gains, veh_law, plant_params, full, out, R, times, fw)
 
 
 @njit_inline
@@ -392,25 +392,10 @@ def rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate
                     gains, veh_law, plant_params, full, w):
     """One RK4 step of the whole continuous loop, in place, with ``w.k1`` = Ẋ at (t, X)
     already evaluated (``evaluate_fields``); ``w``: the run's ContinuousWork, so nothing is
-    allocated. X += dt/6 (k1 + 2 k2 + 2 k3 + k4), then the quaternion renormalised."""
-    k1, k, acc, xt, R, times, fw = w.k1, w.k, w.acc, w.xt, w.R, w.times, w.full
-    h = 0.5 * dt
-    for i in range(N_STATE):
-        acc[i] = k1[i]
-        xt[i] = X[i] + h * k1[i]
-    for stage in range(3):  # k2, k3, k4
-        evaluate_fields(t + dt if stage == 2 else t + h, xt, q_ref, target, usbl, table,
-                        current_mode, estimate_rate, k_obs, gains, veh_law, plant_params, full,
-                        k, R, times, fw)
-        if stage < 2:
-            ahead = h if stage == 0 else dt
-            for i in range(N_STATE):
-                acc[i] += 2.0 * k[i]
-                xt[i] = X[i] + ahead * k[i]
-        else:
-            for i in range(N_STATE):
-                acc[i] += k[i]
-    rk4_finish(X, acc, N_STATE, dt)
+    allocated."""
+    rk4_inplace(_closed_loop_rate, t, X, N_STATE, dt, True, w.k1, w.k, w.acc, w.xt,
+                (q_ref, target, usbl, table, current_mode, estimate_rate, k_obs, gains,
+                 veh_law, plant_params, full, w.R, w.times, w.full))
 
 
 @njit
@@ -423,6 +408,13 @@ def rk4_closed_loop(t, X, q_ref, dt, cfg):
     return Xn
 
 
+@njit_internal
+def _plant_rate(t, x, out, args):
+    """ẋ of the reduced plant (eqs. 1-2, 17) for ``rk4.rk4_inplace``: args = (τ, P, v_c)."""
+    tau, P, current_ned = args
+    plant_rates(x, tau, P, current_ned, out)
+
+
 @njit
 def rk4_plant_inplace(x, tau, dt, veh, current_ned, work):
     """One RK4 step of one vehicle's plant, in place, with the input held (zero-order hold);
@@ -431,19 +423,8 @@ def rk4_plant_inplace(x, tau, dt, veh, current_ned, work):
     the RK4 result (callers pass ``current_step_mean``). The step API, the Gymnasium
     environment and the tests use it; runs step blocks of vehicles (lanes.rk4_lanes, the
     same arithmetic)."""
-    P = veh.flat
-    acc, k, xt = work[0], work[1], work[4]
-    for i in range(N_PLANT):
-        xt[i] = x[i]
-        acc[i] = 0.0
-    for stage in range(4):  # k1 .. k4; acc = k1 + 2 k2 + 2 k3 + k4
-        plant_rates(xt, tau, P, current_ned, k)
-        weight = 1.0 if (stage == 0 or stage == 3) else 2.0
-        h = 0.5 * dt if stage < 2 else dt
-        for i in range(N_PLANT):
-            acc[i] += weight * k[i]
-            xt[i] = x[i] + h * k[i]
-    rk4_finish(x, acc, N_PLANT, dt)
+    rk4_inplace(_plant_rate, 0.0, x, N_PLANT, dt, False, work[2], work[1], work[0], work[4],
+                (tau, veh.flat, current_ned))
 
 
 @njit
@@ -461,7 +442,7 @@ def write_row(log, row, t, st, target, current_table, current_mode):
     X, tau, z, aux = st.X, st.tau, st.z, st.aux
     R = quat_to_rotmat(X[3:7])
     vc = current_derivatives(t, current_table)[0]
-    vcb = V.mtv(R, vc)
+    vcb = G.mtv(R, vc)
     eul = euler_zyx_tuple(R)
     out = log[row]
     out[0] = t
@@ -482,13 +463,13 @@ def write_row(log, row, t, st, target, current_table, current_mode):
     for i in range(37, 43):
         out[i] = 0.0
     if current_mode != CURRENT_NONE:  # the current the law used, after the guard, in NED
-        vch = V.mv(R, (aux[A_VC_USED], aux[A_VC_USED + 1], aux[A_VC_USED + 2]))
+        vch = G.mv(R, (aux[A_VC_USED], aux[A_VC_USED + 1], aux[A_VC_USED + 2]))
         for i in range(3):
             out[37 + i] = vch[i]
     dx, dy, dz = target[0] - X[0], target[1] - X[1], target[2] - X[2]
     if current_mode == CURRENT_OBSERVER:
-        e_true = V.mtv(R, (dx, dy, dz))
-        etil = V.mv(R, (e_true[0] - X[16], e_true[1] - X[17], e_true[2] - X[18]))
+        e_true = G.mtv(R, (dx, dy, dz))
+        etil = G.mv(R, (e_true[0] - X[16], e_true[1] - X[17], e_true[2] - X[18]))
         for i in range(3):
             out[40 + i] = etil[i]
     for i in range(3):
@@ -564,8 +545,8 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, table, veh, rng, 
         e_fix = (link[6], link[7], link[8])
         age = t - link[5]
         if age > 0.0:  # ė = -v_r - v_c - S(ω)e over the age
-            e_fix = V.add(e_fix, V.scale(age, V.sub(V.sub(V.neg(v_r), v_c),
-                                                    V.cross(omega, e_fix))))
+            e_fix = G.add(e_fix, G.scale(age, G.sub(G.sub(G.neg(v_r), v_c),
+                                                    G.cross(omega, e_fix))))
         accept = True
         if s.gate and not gate_accepts(e_fix, (X[16], X[17], X[18]), s, sound_speed):
             link[10] += 1
@@ -581,7 +562,7 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, table, veh, rng, 
                 metrics[M_OUTLIERS_REJECTED] += 1
             else:
                 metrics[M_GOOD_REJECTED] += 1
-    rho = norm3(e_use)
+    rho = norm(e_use)
     d = (e_use[0] / rho, e_use[1] / rho, e_use[2] / rho)
     # The observer's innovation this instant (zero without a fresh fix: no measurement).
     e_obs = e_use if fresh else (X[16], X[17], X[18])
@@ -592,7 +573,7 @@ def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, table, veh, rng, 
             d, rho, v_r, vc_t, c_rate, c_accel, omega, R_m,
             (X[13], X[14], X[15]), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), gains,
             veh_law, accel, s.use_accel, guard)
-        d2 = rotate_tuple(V.scale(T, omega_g), (X[13], X[14], X[15]))  # exp(S(ω_g) T) d2
+        d2 = rotate_tuple(G.scale(T, omega_g), (X[13], X[14], X[15]))  # exp(S(ω_g) T) d2
         X[13], X[14], X[15] = d2[0], d2[1], d2[2]
     else:  # a baseline on the same e_use; z carries its own errors, q_ref is left as is
         tau_t, z_t = baseline_step(law, e_use, v_r, omega, R_m, T, baseline,
@@ -636,7 +617,7 @@ def ping(t, X, link, metrics, target, s, usbl, ut, rng, times):
     metrics[M_PINGS] += 1
     e = true_position_body_t(X, target)
     m = ut.mount
-    rho_true = norm3((e[0] - m[0], e[1] - m[1], e[2] - m[2]))
+    rho_true = norm((e[0] - m[0], e[1] - m[1], e[2] - m[2]))
     p = s.p_drop + s.p_drop_per_m * rho_true
     if p > 0.0 and rng.random() < p:
         metrics[M_DROPPED] += 1

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import vec3 as V
+from . import geometry as G
 from ._jit import njit, njit_inline, quotient
-from .rotations import norm3
+from .geometry import norm
 from .vehicle import ParameterError
 
 PLANE_WAVE = 0
@@ -172,7 +172,7 @@ class ReceiverArray:
 @njit_inline
 def tdoa_plane_wave(e_a, usbl):
     """Δ = -H_R d / V_S (eq. 3 for every pair), d the direction of e_a."""
-    d = e_a / norm3(e_a)
+    d = e_a / norm(e_a)
     m = usbl.H_R.shape[0]
     delta = np.empty(m)
     for k in range(m):
@@ -237,7 +237,7 @@ def fix_from_geometry(e_body, usbl, t):
     rho_a = np.sqrt(e_a[0] * e_a[0] + e_a[1] * e_a[1] + e_a[2] * e_a[2])
     if usbl.model == PLANE_WAVE:
         d = (quotient(e_a[0], rho_a), quotient(e_a[1], rho_a), quotient(e_a[2], rho_a))
-        return position_from_direction_t(V.mv(usbl.plane_wave_map, d), rho_a, m)
+        return position_from_direction_t(G.mv(usbl.plane_wave_map, d), rho_a, m)
     times_into(e_a, usbl, t)
     return position_from_direction_t(times_product(usbl.GB, t), rho_a, m)
 
@@ -260,7 +260,7 @@ def measure(e_body, usbl):
         delta = tdoa_plane_wave(e_a, usbl)
     else:
         delta = tdoa_from_times(times_of_arrival(e_a, usbl), usbl)
-    return delta, norm3(e_a)
+    return delta, norm(e_a)
 
 
 @njit

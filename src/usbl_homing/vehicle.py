@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._jit import njit, njit_inline
-from .rotations import cross, dot3, matvec, rotmat_entries
+from .geometry import arr, dot, matvec, mv, quat_rate_body, rotmat_entries, rows
 
 # Index ranges into the plant state.
 POS = slice(0, 3)
@@ -151,52 +151,61 @@ class Vehicle:
         )
 
 
-@njit
-def restoring_force(R, veh):
-    """g_v(R) = Rᵀ [0, 0, B - W]: enters (2) as -g_v, so a heavy vehicle sinks (z down)."""
-    return (veh.B - veh.W) * R[2, :].copy()
+@njit_inline
+def eq2_terms(v_r, omega, down, M, J, lin, quad, r_B, W, B):
+    """The forces and moments of (2) / (17) other than the inputs, body frame, as tuples:
+    f_v = S(ω)M v_r + D_v(v_r) v_r + g_v(R) and f_ω = S(v_r)M v_r + S(ω)Jω + D_ω(ω)ω + g_ω(R),
+    so that M v̇_r = -f_v + b_v τ_u and J ω̇ = -f_ω + u_ω. D(x) x per axis is
+    (lin + quad |x|) x (items 5-6 after eq. 2); g_v = (B - W) Rᵀe3 and g_ω = S(r_B) Rᵀ[0, 0, B]
+    (items 8-9), with ``down`` = Rᵀe3 = (R20, R21, R22). ``M``, ``J``: 3x3 as tuples of rows;
+    ``lin``, ``quad``: the 6 damping coefficients [X, Y, Z, K, M, N]; ``r_B``: 3. The plant
+    (``plant_rates_at``, also in the SIMD lane block) and the law (``homing.law_core``) both
+    use it; inlined."""
+    u, v, w = v_r[0], v_r[1], v_r[2]
+    p, q, r = omega[0], omega[1], omega[2]
+    Mu = M[0][0] * u + M[0][1] * v + M[0][2] * w
+    Mv = M[1][0] * u + M[1][1] * v + M[1][2] * w
+    Mw = M[2][0] * u + M[2][1] * v + M[2][2] * w
+    Jp = J[0][0] * p + J[0][1] * q + J[0][2] * r
+    Jq = J[1][0] * p + J[1][1] * q + J[1][2] * r
+    Jr = J[2][0] * p + J[2][1] * q + J[2][2] * r
+    gv = B - W
+    fb0, fb1, fb2 = B * down[0], B * down[1], B * down[2]
+    f_v = ((q * Mw - r * Mv) + (lin[0] + quad[0] * abs(u)) * u + gv * down[0],
+           (r * Mu - p * Mw) + (lin[1] + quad[1] * abs(v)) * v + gv * down[1],
+           (p * Mv - q * Mu) + (lin[2] + quad[2] * abs(w)) * w + gv * down[2])
+    f_w = ((v * Mw - w * Mv) + (q * Jr - r * Jq) + (lin[3] + quad[3] * abs(p)) * p
+           + (r_B[1] * fb2 - r_B[2] * fb1),
+           (w * Mu - u * Mw) + (r * Jp - p * Jr) + (lin[4] + quad[4] * abs(q)) * q
+           + (r_B[2] * fb0 - r_B[0] * fb2),
+           (u * Mv - v * Mu) + (p * Jq - q * Jp) + (lin[5] + quad[5] * abs(r)) * r
+           + (r_B[0] * fb1 - r_B[1] * fb0))
+    return f_v, f_w
 
 
-@njit
-def restoring_moment(R, veh):
-    """g_ω(R) = S(r_B) Rᵀ [0, 0, B], item 9 after eq. (2)."""
-    return cross(veh.r_B, veh.B * R[2, :].copy())
-
-
-@njit
-def linear_drag(v_r, veh):
-    """D_v(v_r) v_r, item 5 after eq. (2)."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = (veh.lin[i] + veh.quad[i] * abs(v_r[i])) * v_r[i]
-    return out
-
-
-@njit
-def angular_drag(omega, veh):
-    """D_ω(ω) ω, item 6 after eq. (2)."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = (veh.lin[3 + i] + veh.quad[3 + i] * abs(omega[i])) * omega[i]
-    return out
+@njit_inline
+def eq2_terms_of(v_r, omega, down, veh):
+    """``eq2_terms`` with the parameters of a VehicleArrays (or its record)."""
+    lin, quad = veh.lin, veh.quad
+    return eq2_terms(v_r, omega, down, rows(veh.M), rows(veh.J),
+                     (lin[0], lin[1], lin[2], lin[3], lin[4], lin[5]),
+                     (quad[0], quad[1], quad[2], quad[3], quad[4], quad[5]),
+                     (veh.r_B[0], veh.r_B[1], veh.r_B[2]), veh.W, veh.B)
 
 
 @njit
 def linear_acceleration(R, v_r, omega, tau_u, veh):
-    """v̇_r from the first line of (2) / (17): M⁻¹[-S(ω)M v_r - D_v v_r - g_v + b_v τ_u]."""
-    Mv = matvec(veh.M, v_r)
-    rhs = -cross(omega, Mv) - linear_drag(v_r, veh) - restoring_force(R, veh)
-    rhs[0] += tau_u
-    return matvec(veh.Minv, rhs)
+    """v̇_r from the first line of (2) / (17): M⁻¹[-f_v + b_v τ_u] (``eq2_terms``)."""
+    f_v = eq2_terms_of(v_r, omega, (R[2, 0], R[2, 1], R[2, 2]), veh)[0]
+    return arr(mv(veh.Minv, (-f_v[0] + tau_u, -f_v[1], -f_v[2])))
 
 
 @njit
 def angular_acceleration(R, v_r, omega, tau_pqr, veh):
-    """ω̇ from the second line of (2) / (17):
-    J⁻¹[-S(v_r)M v_r - S(ω)J ω - D_ω ω - g_ω + u_ω]."""
-    rhs = (-cross(v_r, matvec(veh.M, v_r)) - cross(omega, matvec(veh.J, omega))
-           - angular_drag(omega, veh) - restoring_moment(R, veh) + tau_pqr)
-    return matvec(veh.Jinv, rhs)
+    """ω̇ from the second line of (2) / (17): J⁻¹[-f_ω + u_ω] (``eq2_terms``)."""
+    f_w = eq2_terms_of(v_r, omega, (R[2, 0], R[2, 1], R[2, 2]), veh)[1]
+    return arr(mv(veh.Jinv, (-f_w[0] + tau_pqr[0], -f_w[1] + tau_pqr[1],
+                             -f_w[2] + tau_pqr[2])))
 
 
 @njit_inline
@@ -214,10 +223,9 @@ def kinematics_at(xs, xo, vc, vo, out, oo, st):
     out[oo] = R00 * u + R01 * v + R02 * w + vc[vo]
     out[oo + st] = R10 * u + R11 * v + R12 * w + vc[vo + st]
     out[oo + 2 * st] = R20 * u + R21 * v + R22 * w + vc[vo + 2 * st]
-    out[oo + 3 * st] = 0.5 * (-qx * p - qy * q - qz * r)
-    out[oo + 4 * st] = 0.5 * (qw * p + qy * r - qz * q)
-    out[oo + 5 * st] = 0.5 * (qw * q - qx * r + qz * p)
-    out[oo + 6 * st] = 0.5 * (qw * r + qx * q - qy * p)
+    dq = quat_rate_body(qw, qx, qy, qz, p, q, r)
+    for i in range(4):
+        out[oo + (3 + i) * st] = dq[i]
     return R20, R21, R22
 
 
@@ -230,9 +238,7 @@ def kinematics_into(x, current_ned, out):
 @njit_inline
 def plant_rates_at(xs, xo, tau, to, vc, vo, P, po, out, oo, st):
     """ẋ of the plant into ``out`` (13), without allocating: the kinematics
-    (``kinematics_at``) and the dynamics (2)/(17) written out in scalars (the hot loop's
-    version of ``linear_acceleration`` / ``angular_acceleration``; a test checks that they
-    agree). Strided access as in ``kinematics_at``: ``tau = [τ_u, τ_p, τ_q, τ_r]`` at
+    (``kinematics_at``) and the dynamics (2)/(17) with the forces of ``eq2_terms``. Strided access as in ``kinematics_at``: ``tau = [τ_u, τ_p, τ_q, τ_r]`` at
     ``tau[to + r st]``, the parameters (VehicleArrays.flat layout, P_* offsets) at
     ``P[po + r st]``. Inlined into its callers (see ``_jit.njit_inline``)."""
     u, v, w = xs[xo + 7 * st], xs[xo + 8 * st], xs[xo + 9 * st]
@@ -245,31 +251,26 @@ def plant_rates_at(xs, xo, tau, to, vc, vo, P, po, out, oo, st):
     lin = po + P_LIN * st
     quad = po + P_QUAD * st
     rb = po + P_RB * st
-    Mu = P[M] * u + P[M + st] * v + P[M + 2 * st] * w
-    Mv = P[M + 3 * st] * u + P[M + 4 * st] * v + P[M + 5 * st] * w
-    Mw = P[M + 6 * st] * u + P[M + 7 * st] * v + P[M + 8 * st] * w
-    Jp = P[J] * p + P[J + st] * q + P[J + 2 * st] * r
-    Jq = P[J + 3 * st] * p + P[J + 4 * st] * q + P[J + 5 * st] * r
-    Jr = P[J + 6 * st] * p + P[J + 7 * st] * q + P[J + 8 * st] * r
-    # g_v = (B - W) Rᵀ e3 and g_ω = S(r_B) Rᵀ [0, 0, B]: Rᵀ e3 = [R20, R21, R22]
-    B = P[po + P_B * st]
-    gv = B - P[po + P_W * st]
-    fb0, fb1, fb2 = B * R20, B * R21, B * R22
-    rb0, rb1, rb2 = P[rb], P[rb + st], P[rb + 2 * st]
-    # M v̇_r = -S(ω)M v_r - D_v v_r - g_v + b_v τ_u
-    f0 = -(q * Mw - r * Mv) - (P[lin] + P[quad] * abs(u)) * u - gv * R20 + tau[to]
-    f1 = -(r * Mu - p * Mw) - (P[lin + st] + P[quad + st] * abs(v)) * v - gv * R21
-    f2 = -(p * Mv - q * Mu) - (P[lin + 2 * st] + P[quad + 2 * st] * abs(w)) * w - gv * R22
+    f_v, f_w = eq2_terms(
+        (u, v, w), (p, q, r), (R20, R21, R22),
+        ((P[M], P[M + st], P[M + 2 * st]), (P[M + 3 * st], P[M + 4 * st], P[M + 5 * st]),
+         (P[M + 6 * st], P[M + 7 * st], P[M + 8 * st])),
+        ((P[J], P[J + st], P[J + 2 * st]), (P[J + 3 * st], P[J + 4 * st], P[J + 5 * st]),
+         (P[J + 6 * st], P[J + 7 * st], P[J + 8 * st])),
+        (P[lin], P[lin + st], P[lin + 2 * st], P[lin + 3 * st], P[lin + 4 * st],
+         P[lin + 5 * st]),
+        (P[quad], P[quad + st], P[quad + 2 * st], P[quad + 3 * st], P[quad + 4 * st],
+         P[quad + 5 * st]),
+        (P[rb], P[rb + st], P[rb + 2 * st]), P[po + P_W * st], P[po + P_B * st])
+    # M v̇_r = -f_v + b_v τ_u
+    f0, f1, f2 = -f_v[0] + tau[to], -f_v[1], -f_v[2]
     out[oo + 7 * st] = P[a] * f0 + P[a + st] * f1 + P[a + 2 * st] * f2
     out[oo + 8 * st] = P[a + 3 * st] * f0 + P[a + 4 * st] * f1 + P[a + 5 * st] * f2
     out[oo + 9 * st] = P[a + 6 * st] * f0 + P[a + 7 * st] * f1 + P[a + 8 * st] * f2
-    # J ω̇ = -S(v_r)M v_r - S(ω)J ω - D_ω ω - g_ω + u_ω
-    m0 = (-(v * Mw - w * Mv) - (q * Jr - r * Jq) - (P[lin + 3 * st] + P[quad + 3 * st] * abs(p))
-          * p - (rb1 * fb2 - rb2 * fb1) + tau[to + st])
-    m1 = (-(w * Mu - u * Mw) - (r * Jp - p * Jr) - (P[lin + 4 * st] + P[quad + 4 * st] * abs(q))
-          * q - (rb2 * fb0 - rb0 * fb2) + tau[to + 2 * st])
-    m2 = (-(u * Mv - v * Mu) - (p * Jq - q * Jp) - (P[lin + 5 * st] + P[quad + 5 * st] * abs(r))
-          * r - (rb0 * fb1 - rb1 * fb0) + tau[to + 3 * st])
+    # J ω̇ = -f_ω + u_ω
+    m0 = -f_w[0] + tau[to + st]
+    m1 = -f_w[1] + tau[to + 2 * st]
+    m2 = -f_w[2] + tau[to + 3 * st]
     out[oo + 10 * st] = P[b] * m0 + P[b + st] * m1 + P[b + 2 * st] * m2
     out[oo + 11 * st] = P[b + 3 * st] * m0 + P[b + 4 * st] * m1 + P[b + 5 * st] * m2
     out[oo + 12 * st] = P[b + 6 * st] * m0 + P[b + 7 * st] * m1 + P[b + 8 * st] * m2
@@ -301,4 +302,4 @@ def kinetic_energy(x, veh):
     """T = ½ v_rᵀ M v_r + ½ ωᵀ J ω (relative to the water)."""
     v_r = x[7:10]
     omega = x[10:13]
-    return 0.5 * (dot3(v_r, matvec(veh.M, v_r)) + dot3(omega, matvec(veh.J, omega)))
+    return 0.5 * (dot(v_r, matvec(veh.M, v_r)) + dot(omega, matvec(veh.J, omega)))
