@@ -55,6 +55,14 @@ def record(**fields):
     return out
 
 
+def record_of(parts, names=None):
+    """A namedtuple of scalars and arrays (UsblArrays, SensorConfig, GainArrays,
+    VehicleArrays) as a ``record`` of copies of its fields (``names``: those to keep,
+    default all), which the kernels read as they read the namedtuple. The simulator builds
+    them from its LoopConfig at each kernel call, so they always hold its values."""
+    return record(**{name: getattr(parts, name) for name in (names or parts._fields)})
+
+
 def _borrow_value(context, builder, ty, value):
     """``value`` of numba type ``ty`` with every array and numpy Generator in it (recursively
     through tuples and namedtuples) replaced by a view of the same memory that owns no

@@ -12,14 +12,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .homing import guard_current, homing_law, initial_free_direction, reference_velocity
+from ._jit import record_of
+from .baselines import LAW_BATISTA, N_BASELINE_STATE, default_baseline_gains
+from .control_step import (A_E, A_GUARDED, A_RHO, C_INSIDE, C_STARTED, CURRENT_MODES,
+                           ESTIMATE_RATES, FREE_GIVEN, FREE_LEVEL, FREE_MINIMAL, N_AUX,
+                           N_COUNTERS, N_X, X_D2, X_E, X_VC, StepConfig, VehicleState,
+                           continuous_arrays, control_step_arrays)
+from .geometry import quat_to_rotmat
+from .homing import gain_arrays
 from .observer import observer_derivative, observer_step
-from .sensors import no_sensor_noise, predict_step, saturate_inplace
-from .rotations import cross, matTvec, norm3, quat_to_rotmat, rotate_vector
-from .runner import gain_arrays
-from .simulation import ESTIMATE_RATES
+from .sensors import no_sensor_noise
 from .usbl import estimate_position
-from .vehicle import ParameterError
+from .vehicle import VEHICLE_FIELDS, ParameterError
 
 # A quaternion further than this from unit norm is refused (float32 sources pass).
 QUAT_NORM_TOLERANCE = 1e-6
@@ -192,6 +196,7 @@ class Command:
     fix_used: bool = True  # False: the law ran on its prediction (no fix this sample)
     clipped: tuple = (False, False, False, False)
     tau_law: np.ndarray = None
+    stop_count: int = 0  # the stop rule's count of consecutive fixes inside after this sample
 
     @property
     def range_m(self):
@@ -238,6 +243,7 @@ class HomingController:
             if not np.linalg.norm(d20) > 0:
                 raise ParameterError("free_direction", "must be nonzero")
             self.free_direction = d20
+        self.stop_radius_m, self.stop_confirmations = 0.0, 1  # set_stop_rule
         self.limits = None
         if max_force_N is not None or max_torque_Nm is not None:
             f = np.inf if max_force_N is None else _positive("max_force_N", max_force_N)
@@ -251,9 +257,77 @@ class HomingController:
 
     def reset(self):
         """Forget every sample: the next ``step`` starts as the first one did."""
-        self.d2 = None
-        self.q_ref = np.array([1.0, 0.0, 0.0, 0.0])
-        self.observer_state = None
+        self._state = _new_state(self._vc0)
+        self._d2_start = None
+        self._cfg = None
+
+    def _config(self):
+        """The control step's StepConfig (control_step.py) for this controller, built once."""
+        if self._cfg is None:
+            self._cfg = self._make_config()
+        return self._cfg
+
+    def _make_config(self):
+        if isinstance(self.free_direction, str):
+            free_mode = FREE_LEVEL if self.free_direction == "level" else FREE_MINIMAL
+            d20 = np.zeros(3)
+        else:
+            free_mode, d20 = FREE_GIVEN, self.free_direction
+        if self._d2_start is not None:  # a d2 set before the first sample (``d2 = ...``)
+            free_mode, d20 = FREE_GIVEN, self._d2_start
+        sensors = self._saturation if self.limits is not None else no_sensor_noise()
+        return StepConfig(
+            current_mode=CURRENT_MODES[self.current],
+            estimate_rate=ESTIMATE_RATES[self.estimate_rate], law=LAW_BATISTA,
+            k_obs=self.k_obs, gains=record_of(self.gains)[0],
+            veh_law=record_of(self.vehicle, VEHICLE_FIELDS)[0],
+            baseline=default_baseline_gains(), sensors=record_of(sensors)[0],
+            sound_speed=float(self.usbl.sound_speed), vc0=self._vc0,
+            free_mode=free_mode, d20=np.asarray(d20, float), stop_radius=self.stop_radius_m)
+
+    def set_stop_rule(self, stop_radius_m, stop_confirmations=1):
+        """The stop rule (control_step.stop_count): the vehicle believes it has arrived after
+        ``stop_confirmations`` consecutive fixes closer than ``stop_radius_m``
+        (``Command.stop_count``, ``believes_arrived``). Off (radius 0) until set."""
+        self.stop_radius_m = _finite("stop_radius_m", stop_radius_m)
+        n = int(stop_confirmations)
+        if n < 1:
+            raise ParameterError("stop_confirmations", f"must be an integer >= 1, got {n}")
+        self.stop_confirmations = n
+        self._cfg = None
+
+    @property
+    def believes_arrived(self):
+        """The stop rule's verdict after the last sample (see ``set_stop_rule``)."""
+        return bool(self._state.counters[C_INSIDE] >= self.stop_confirmations
+                    and self.stop_radius_m > 0.0)
+
+    @property
+    def started(self):
+        return bool(self._state.counters[C_STARTED])
+
+    @property
+    def d2(self):
+        """The free direction d2 (body), None before the first sample."""
+        return self._state.x[X_D2:X_D2 + 3].copy() if self.started else self._d2_start
+
+    @d2.setter
+    def d2(self, value):
+        value = _vector("d2", value, 3)
+        if self.started:
+            self._state.x[X_D2:X_D2 + 3] = value
+        else:
+            self._d2_start = value
+            self._cfg = None
+
+    @property
+    def observer_state(self):
+        """[ê, v̂_c] (body), None before the first sample."""
+        return self._state.x[X_E:X_E + 6].copy() if self.started else None
+
+    @property
+    def q_ref(self):
+        return self._state.q_ref.copy()
 
     @classmethod
     def from_scenario(cls, sc):
@@ -263,8 +337,10 @@ class HomingController:
         if sc.realism.saturation:
             limits = dict(max_force_N=sc.vehicle.max_force_N,
                           max_torque_Nm=sc.vehicle.max_torque_Nm)
-        return cls(sc.gains, sc.law_vehicle, sc.array, sc.current_mode, sc.k_obs,
-                   sc.current_estimate0_body, sc.free_direction0, sc.estimate_rate, **limits)
+        ctl = cls(sc.gains, sc.law_vehicle, sc.array, sc.current_mode, sc.k_obs,
+                  sc.current_estimate0_body, sc.free_direction0, sc.estimate_rate, **limits)
+        ctl.set_stop_rule(sc.stop_radius, sc.stop_confirmations)
+        return ctl
 
     def measurement_from_bearing_elevation(self, bearing_rad, elevation_rad, range_m,
                                            velocity_water_mps, angular_velocity_radps,
@@ -274,125 +350,114 @@ class HomingController:
             bearing_rad, elevation_rad, range_m, velocity_water_mps, angular_velocity_radps,
             attitude_quat, mount_position_m=self.usbl.mount, current_ned_mps=current_ned_mps)
 
-    def _inputs(self, m):
-        """Everything the law needs from ``m`` and the state, and the state it starts from on
-        the first sample; nothing is stored here (so a refused sample changes nothing)."""
+    def _sample(self, m):
+        """The fix of ``m`` (e of eq. 24, body, or None), its age, and the current in NED;
+        checked here, before any compiled code sees them."""
         if not isinstance(m, Measurement):
             raise ParameterError("measurement", f"must be a Measurement, got "
                                                 f"{type(m).__name__}")
-        R = quat_to_rotmat(m.attitude_quat)
-        v_r, omega = m.velocity_water_mps, m.angular_velocity_radps
+        e = None
         if m.tdoa_s is not None:
             n_pairs = self.usbl.H_R.shape[0]
             if m.tdoa_s.shape != (n_pairs,):
                 raise ParameterError("tdoa_s", f"must hold {n_pairs} TDOA for "
                                                f"{self.usbl.receivers.shape[0]} receivers, got "
                                                f"{m.tdoa_s.size}")
-            e, d, rho = estimate_position(m.tdoa_s, m.range_m, self.usbl)
+            e = estimate_position(m.tdoa_s, m.range_m, self.usbl)[0]
         elif m.position_body_m is not None:
-            # (24) about the body origin; d and ρ as the TDOA form computes them.
             e = m.position_body_m.copy()
-            rho = norm3(e)
-            d = e / rho
-        elif self.observer_state is None:
+        elif not self.started:
             raise ParameterError("measurement", "the first sample (after construction or "
                                                 "reset) must carry a USBL fix")
-        else:  # between fixes: the prediction ê (dead reckoning or the observer's)
-            e = self.observer_state[0:3].copy()
-            rho = norm3(e)
-            d = e / rho
-        obs0 = self.observer_state
-        if obs0 is None:
-            obs0 = np.concatenate([e, self._vc0])
-        # The current the law is told (body axes) and R^T of the NED current's first and
-        # second rates (homing.law_core; zero: constant in NED, v̇_c = -S(ω)v_c, eq. 65).
         zero = np.zeros(3)
-        guard = self.current == "observer"  # the estimate guard is for estimates
-        c_rate = c_accel = zero
+        c = (zero, zero, zero)
         if self.current == "known":
             if m.current_ned_mps is None:
                 raise ParameterError("current_ned_mps", "required when current = 'known'")
-            v_c = matTvec(R, m.current_ned_mps)
-            if m.current_rate_ned_mps2 is not None:
-                c_rate = matTvec(R, m.current_rate_ned_mps2)
-            if m.current_accel_ned_mps3 is not None:
-                c_accel = matTvec(R, m.current_accel_ned_mps3)
-        elif self.current == "observer":
-            v_c = obs0[3:6].copy()  # certainty equivalence (27) unless estimate_rate says
-        else:
-            v_c = zero
-        if m.has_fix and m.fix_age_s > 0.0:
-            # The fix brought forward to now by ė = -v_r - v_c - S(ω)e (24), as the
-            # simulator's sampled mode does with a late reply.
-            e = e + m.fix_age_s * (-v_r - v_c - cross(omega, e))
-            rho = norm3(e)
-            d = e / rho
-            if self.observer_state is None:
-                obs0 = np.concatenate([e, self._vc0])
-        if self.current == "observer" and self.estimate_rate == "observer" and m.has_fix:
-            c_rate = -(e - obs0[0:3])  # the whole rate of (25): R^T ċ = -ẽ, as law_current
-        d2 = self.d2
-        if d2 is None:  # first sample: d20 (see homing.initial_free_direction)
-            if isinstance(self.free_direction, str):
-                Vd = self.gains.Vd
-                used = v_c
-                if guard or np.linalg.norm(v_c) >= Vd:
-                    used = guard_current(v_c, zero, Vd, self.gains.current_limit)[0]
-                r1 = reference_velocity(d, used, Vd)[0] / Vd  # R_e's first column, (6)/(20)
-                d2 = initial_free_direction(r1, R, self.free_direction == "level")
-            else:
-                d2 = self.free_direction.copy()
-                if np.linalg.norm(np.cross(d2, d)) < 1e-6 * np.linalg.norm(d2):
-                    raise ParameterError("free_direction", "must not be parallel to the first "
-                                                           "fix's direction d(t0)")
-        return e, d, rho, R, v_r, omega, v_c, (c_rate, c_accel, guard), m.has_fix, obs0, d2
+            c = tuple(zero if v is None else v for v in (
+                m.current_ned_mps, m.current_rate_ned_mps2, m.current_accel_ned_mps3))
+        return e, c
 
-    def _law(self, m):
-        e, d, rho, R, v_r, omega, v_c, rates, fix, obs0, d2 = self._inputs(m)
-        c_rate, c_accel, guard = rates
-        tau, omega_g, q, z, V2, _, _, guarded = homing_law(
-            d, rho, v_r, v_c, c_rate, c_accel, omega, R, d2, self.q_ref, self.gains,
-            self.vehicle, np.zeros(3), False, guard)
-        if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(omega_g))):
-            raise ParameterError("measurement", "the law's output is not finite for this "
-                                                "sample (inputs far outside their range?)")
-        tau_law = tau.copy()
-        clipped = (False, False, False, False)
-        if self.limits is not None:
-            clipped = tuple(bool(c) for c in saturate_inplace(tau, self._saturation))
-        cmd = Command(tau=tau, z=z, V2=float(V2), position_body_m=e, current_body_mps=v_c,
-                      current_guarded=bool(guarded), fix_used=fix, clipped=clipped,
-                      tau_law=tau_law)
-        return cmd, omega_g, q, e, v_r, omega, v_c, fix, obs0, d2
+    def _check_start(self, state, e_used):
+        """A given free direction must not be parallel to the first fix's direction."""
+        if not self.started and not isinstance(self.free_direction, str) \
+                and self._d2_start is None:
+            d = e_used / np.linalg.norm(e_used)
+            d2 = state.x[X_D2:X_D2 + 3]
+            if np.linalg.norm(np.cross(d2, d)) < 1e-6 * np.linalg.norm(d2):
+                raise ParameterError("free_direction", "must not be parallel to the first "
+                                                       "fix's direction d(t0)")
 
     def step(self, measurement, dt):
         """The command for this sample; then the internal state is advanced over ``dt`` (s,
         finite, > 0) as the command is held: d2 <- exp(S(ω_g) dt) d2, and the observer (25)
-        by RK4, or, without a fix this sample, the prediction ê by dead reckoning, as the
-        simulator's sampled mode does. A refused sample (ValueError) changes nothing."""
+        by RK4, or, without a fix this sample, the prediction ê by dead reckoning: the
+        simulator's own control step (``control_step.control_step``). A refused sample
+        (ValueError) changes nothing."""
         dt = _positive("dt", dt)
-        cmd, omega_g, q, e, v_r, omega, v_c, fix, obs0, d2 = self._law(measurement)
-        if fix and self.current == "observer":
-            obs = observer_step(obs0, e, v_r, omega, self.k_obs, dt)
-        elif fix:
-            obs = predict_step(e, v_r, omega, v_c, dt)
-        else:
-            obs = predict_step(obs0, v_r, omega, v_c, dt)
-        self.d2 = rotate_vector(omega_g * dt, d2)
-        self.observer_state = obs
-        self.q_ref = q
-        return cmd
+        m = measurement
+        e, c = self._sample(m)
+        R = quat_to_rotmat(m.attitude_quat)
+        st = _copy_state(self._state)  # committed only if the sample is accepted
+        V2, _, fresh, flags, tau_law, v_c = control_step_arrays(
+            st.x, st.q_ref, st.tau, st.z, st.aux, st.counters, st.law_state, dt,
+            e is not None, np.zeros(3) if e is None else e, m.fix_age_s,
+            m.velocity_water_mps, m.angular_velocity_radps, R, c[0], c[1], c[2],
+            self._config())
+        if not (np.all(np.isfinite(tau_law)) and np.all(np.isfinite(st.x))):
+            raise ParameterError("measurement", "the law's output is not finite for this "
+                                                "sample (inputs far outside their range?)")
+        e_used = st.aux[A_E:A_E + 3].copy()
+        self._check_start(st, e_used)
+        self._state = st
+        if self._d2_start is not None:
+            self._d2_start, self._cfg = None, None
+        clipped = tuple(bool(f) for f in flags) if self.limits is not None else \
+            (False, False, False, False)
+        return Command(tau=st.tau.copy(), z=st.z.copy(), V2=float(V2),
+                       position_body_m=e_used, current_body_mps=v_c,
+                       current_guarded=bool(st.aux[A_GUARDED] > 0.5), fix_used=bool(fresh),
+                       clipped=clipped, tau_law=tau_law,
+                       stop_count=int(st.counters[C_INSIDE]))
 
     def derivative(self, measurement):
-        """Continuous-time form: (command, d/dt of [d2, ê, v̂_c]). Only the first call after
+        """Continuous-time form: (command, d/dt of [d2, ê, v̂_c]), the simulator's continuous
+        evaluation (``control_step.continuous_rates``). Only the first call after
         construction or reset stores the initial state (d20, ê(0) = e(0), v̂_c(0))."""
-        cmd, omega_g, q, e, v_r, omega, v_c, fix, obs0, d2 = self._law(measurement)
-        self.d2, self.observer_state = d2, obs0
-        dstate = np.zeros(9)
-        dstate[0:3] = cross(omega_g, d2)
-        if self.current == "observer":
-            dstate[3:9] = observer_derivative(obs0, e, v_r, omega, self.k_obs)
+        m = measurement
+        e, c = self._sample(m)
+        R = quat_to_rotmat(m.attitude_quat)
+        st = _copy_state(self._state)
+        tau, z, V2, guarded, v_c, e_used, dstate = continuous_arrays(
+            st.x, st.q_ref, st.counters, e is not None, np.zeros(3) if e is None else e,
+            m.fix_age_s, m.velocity_water_mps, m.angular_velocity_radps, R, c[0], c[1], c[2],
+            self._config())
+        if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(dstate))):
+            raise ParameterError("measurement", "the law's output is not finite for this "
+                                                "sample (inputs far outside their range?)")
+        self._check_start(st, e_used)
+        self._state = st
+        if self._d2_start is not None:
+            self._d2_start, self._cfg = None, None
+        cmd = Command(tau=tau, z=z, V2=float(V2), position_body_m=e_used,
+                      current_body_mps=v_c, current_guarded=bool(guarded),
+                      fix_used=e is not None, tau_law=tau.copy())
         return cmd, dstate
+
+
+def _new_state(vc0):
+    """A VehicleState before the first sample (control_step.py's layout)."""
+    x = np.zeros(N_X)
+    x[X_VC:X_VC + 3] = vc0
+    aux = np.zeros(N_AUX)
+    aux[A_RHO] = np.inf
+    return VehicleState(x=x, q_ref=np.array([1.0, 0.0, 0.0, 0.0]), tau=np.zeros(4),
+                        z=np.zeros(8), aux=aux, counters=np.zeros(N_COUNTERS, dtype=np.int64),
+                        law_state=np.zeros(N_BASELINE_STATE))
+
+
+def _copy_state(st):
+    return VehicleState(*(a.copy() for a in st))
 
 
 class CurrentObserver:

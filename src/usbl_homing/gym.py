@@ -14,15 +14,17 @@ import numpy as np
 from gymnasium import spaces
 
 from .controller import HomingController, Measurement
-from .rotations import rotmat_to_quat
-from .runner import draw_random, initial_state, loop_config, plant_vehicle
+from .control_step import stop_count
+from .geometry import rotmat_to_quat
+from .runner import STATUSES, draw_random, initial_state, loop_config, plant_vehicle, verdict
 from .scenario import Scenario, load_scenario
 from .sensors import M_RECEIVED, N_LINK, N_METRICS, onboard_measurements
-from .simulation import current_derivatives, current_step_mean, deliver, ping, rk4_plant_inplace
+from .simulation import (BELIEVED_INSIDE, NOT_FINITE, TIME_OUT, current_derivatives,
+                         current_step_mean, deliver, ping, rk4_plant_inplace)
 from .vehicle import N_PLANT
 
 ENV_ID = "usbl-homing/Homing-v0"
-STATUSES = ("arrived", "stopped-short", "diverged", "timeout")
+STATUSES = tuple(st for st in STATUSES if st != "interrupted")  # runner's, as an episode ends
 
 
 class HomingEnv(gymnasium.Env):
@@ -199,7 +201,7 @@ class HomingEnv(gymnasium.Env):
         reward = -w_effort * float(a @ a) * self.period
         terminated = False
         if not finite or not self.observation_space.contains(obs):
-            self.status, terminated = "diverged", True
+            self.status, terminated = verdict(NOT_FINITE, np.nan, c.stop_radius), True
             reward -= w_arrival
             sp = self.observation_space.spaces  # the last observation, held in its bounds
             obs = {k: (np.clip(v, sp[k].low, sp[k].high) if isinstance(sp[k], spaces.Box)
@@ -207,16 +209,17 @@ class HomingEnv(gymnasium.Env):
         else:
             reward += w_progress * (self.range_true - rng_new)
             self.range_true = rng_new
-            if obs["usbl_fix_fresh"]:  # stop_confirmations consecutive fixes inside
-                inside = np.linalg.norm(obs["usbl_fix_m"]) < c.stop_radius
-                self.inside = self.inside + 1 if inside else 0
+            # the vehicle's stop rule (control_step.stop_count): consecutive fresh fixes inside
+            self.inside = int(stop_count(self.inside, bool(obs["usbl_fix_fresh"]),
+                                         float(np.linalg.norm(obs["usbl_fix_m"])),
+                                         c.stop_radius))
             if self.inside >= c.stop_confirmations:
                 terminated = True
-                self.status = "arrived" if rng_new <= c.stop_radius else "stopped-short"
+                self.status = verdict(BELIEVED_INSIDE, rng_new, c.stop_radius)
                 reward += w_arrival if self.status == "arrived" else -w_arrival
         truncated = not terminated and self.step_index >= c.n_steps
         if truncated:
-            self.status = "timeout"
+            self.status = verdict(TIME_OUT, rng_new, c.stop_radius)
         return obs, float(reward), terminated, truncated, self._info()
 
 

@@ -28,6 +28,13 @@ from .geometry import (axpy, cross_arr, dot, matvec, minimal_rotation, norm, qua
 GainArrays = namedtuple("GainArrays", ["k1", "K2", "K3", "Vd", "current_limit"])
 
 
+def gain_arrays(gains):
+    """The GainArrays of a scenario's gains (``scenario.Gains``)."""
+    return GainArrays(k1=float(gains.k1), K2=np.ascontiguousarray(gains.K2, dtype=float),
+                      K3=np.ascontiguousarray(gains.K3, dtype=float),
+                      Vd=float(gains.desired_speed), current_limit=float(gains.current_limit))
+
+
 @njit
 def frame_E(d):
     """Rotation from {E} to {B} (Section V-A): x along d, y along i_x × d, z along

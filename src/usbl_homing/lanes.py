@@ -7,7 +7,7 @@ LoopConfig. Per plant step:
 
 1. lanes with something to do at this step (a reply arriving, a ping, a control instant, a
    log row, the end) run it one by one: the same code as on a vehicle
-   (``simulation.control_instant``, ``ping``, ``deliver``, ``termination``, ``write_row``);
+   (``simulation.control_instant``: ``control_step.control_step``, ``ping``, ``deliver``, ``termination``, ``write_row``);
 2. the reduced plant of every lane still running takes one RK4 step in a structure-of-arrays
    block (``rk4_lanes``): row r of lane j at ``S[r * LANES + j]``. LANES is a compile-time
    constant, so the loop over lanes compiles to SIMD (4 doubles a vector on AVX2); the full
@@ -27,8 +27,8 @@ from ._jit import borrowed, njit, njit_simd
 from .geometry import renormalize_quat_at
 from .plant_full import ACT_FINS, N_SCRATCH, PLANT_FULL, allocate, move_fins, rk4_full_inplace
 from .sensors import M_EFFORT, M_PATH, M_PEAK
-from .simulation import (A_PATH, A_RHO, A_V2, C_STATUS, C_STEP, TIME_OUT,
-                         RunState, control_instant, current_into, current_step_mean, deliver,
+from .control_step import StepConfig, VehicleState
+from .simulation import (A_PATH, C_STATUS, C_STEP, TIME_OUT, RunState, control_instant, current_into, current_step_mean, deliver,
                          keep_alive, log_actuators, ping, termination, write_row)
 from .vehicle import N_PARAMS, N_PLANT, plant_rates_at
 
@@ -188,7 +188,11 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
     T = control_steps * dt
     current_mode, estimate_rate, law = cfg.current_mode, cfg.estimate_rate, cfg.law
     gains, veh_law, baseline, k_obs = recs.gains[0], recs.veh_law[0], cfg.baseline, cfg.k_obs
-    sound_speed = usbl.sound_speed
+    step_cfg = StepConfig(
+        current_mode=current_mode, estimate_rate=estimate_rate, law=law, k_obs=k_obs,
+        gains=gains, veh_law=veh_law, baseline=baseline, sensors=sensors,
+        sound_speed=usbl.sound_speed, vc0=cfg.vc0, free_mode=cfg.free_mode, d20=cfg.d20,
+        stop_radius=stop_radius)
     plant_model, act_model, full_arrays, act_arrays = (cfg.plant_model, cfg.act.model, cfg.full,
                                                        cfg.act)
     # the kernel's scratch, used through views that own no reference (``owned`` is kept
@@ -235,20 +239,16 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
             if step % ping_steps == 0:
                 ping(t, X, link, metrics, target, sensors, usbl, usbl_true, rng, times)
             if at_control:
-                V2, rho = control_instant(
-                    t, X, bq_ref[lane], tau, link, metrics, aux, table,
-                    vehs[lane], rng, blaw[lane], bz[lane], R_m,
-                    sensors, T, current_mode, estimate_rate, law, gains, veh_law, baseline,
-                    k_obs, sound_speed)
+                vs = VehicleState(x=X[13:22], q_ref=bq_ref[lane], tau=tau, z=bz[lane],
+                                  aux=aux, counters=bcounters[lane], law_state=blaw[lane])
+                V2, rho = control_instant(t, X, vs, link, metrics, table, vehs[lane], rng,
+                                          R_m, sensors, T, step_cfg)
                 if full:
                     act = bact[lane]
                     allocate(tau, X[7], act_arrays, act[0:6], act[10:14])
-                aux[A_V2] = V2
-                aux[A_RHO] = rho
                 # the state only matters to the law at its instants: check it there
-                done, status = termination(step, t, X, rho, V2, stop_radius,
-                                           stop_confirmations, n_steps, bcounters[lane],
-                                           metrics)
+                done, status = termination(step, t, X, V2, stop_confirmations, n_steps,
+                                           bcounters[lane], metrics)
                 for i in range(4):
                     S[(R_TAU + i) * L + j] = tau[i]
                     a = abs(tau[i])

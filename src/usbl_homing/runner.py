@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .baselines import LAWS, default_baseline_gains
-from .homing import GainArrays, guard_current, initial_free_direction, reference_velocity
+from .homing import gain_arrays, guard_current, initial_free_direction, reference_velocity
 from .geometry import matTvec, quat_normalize, rotmat_from_euler_zyx, rotmat_to_quat
 from .lanes import LANES, advance_lanes, lane_state, new_batch
 from .simulation import (BELIEVED_INSIDE, C_STATUS, C_STEP, COLUMNS, CURRENT_MODES,
@@ -18,18 +18,13 @@ from .simulation import (BELIEVED_INSIDE, C_STATUS, C_STEP, COLUMNS, CURRENT_MOD
                          LoopConfig, RunState, advance_continuous, current_at, current_pieces,
                          VEHICLE_FIELDS, kernel_records, new_run_state, records_of, write_row)
 from .checks import check_start
+from .control_step import FREE_GIVEN, FREE_LEVEL, FREE_MINIMAL
 from .plant_full import loop_arrays
 from .scenario import POLAR_START, CurrentWarning, ScenarioError
 from .sensors import (M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED, M_PATH,
                       M_PEAK, M_DROPPED, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
                       M_T_REACH, M_USED, SensorConfig, direction_covariance)
 from .usbl import ReceiverArray, estimate_position, measure
-
-
-def gain_arrays(gains):
-    return GainArrays(k1=float(gains.k1), K2=np.ascontiguousarray(gains.K2, dtype=float),
-                      K3=np.ascontiguousarray(gains.K3, dtype=float),
-                      Vd=float(gains.desired_speed), current_limit=float(gains.current_limit))
 
 
 def sensor_config(sc):
@@ -80,6 +75,9 @@ def plant_vehicle(sc, rng):
     return sc.vehicle
 
 
+FREE_MODES = {"level": FREE_LEVEL, "minimal-rotation": FREE_MINIMAL}
+
+
 def loop_config(sc, rng=None, current_table=None, vehicle=None):
     """The compiled loop's inputs. ``current_table``: the current's samples [t, v_n, v_e, v_d]
     (``CurrentModel.table``; drawn from ``rng`` when not given), interpolated as the scenario
@@ -101,6 +99,11 @@ def loop_config(sc, rng=None, current_table=None, vehicle=None):
         stop_confirmations=int(sc.stop_confirmations),
         **dict(zip(("plant_model", "full", "act"), loop_arrays(getattr(sc, "plant", None)))),
         law=LAWS[sc.law], baseline=sc.baseline or default_baseline_gains(),
+        vc0=np.asarray(sc.current_estimate0_body, float).copy(),
+        free_mode=FREE_MODES.get(sc.free_direction0, FREE_GIVEN)
+        if isinstance(sc.free_direction0, str) else FREE_GIVEN,
+        d20=np.zeros(3) if isinstance(sc.free_direction0, str)
+        else np.asarray(sc.free_direction0, float).copy(),
     )
 
 
@@ -189,6 +192,22 @@ def initial_state(sc, cfg=None):
 # A run's verdict, judged on the truth (the stop rule itself is the vehicle's belief).
 STATUSES = ("arrived", "stopped-short", "timeout", "diverged", "interrupted")
 EXIT_CODES = {"arrived": 0, "stopped-short": 1, "timeout": 1, "diverged": 3, "interrupted": 130}
+
+
+def verdict(end, true_range, stop_radius):
+    """The one verdict (a status of STATUSES) from how a run ended - ``end``: what the
+    vehicle saw, simulation.BELIEVED_INSIDE, TIME_OUT, NOT_FINITE, or RUNNING when it was
+    interrupted - and the true range at the end: believed inside is "arrived" when truly
+    inside the stop radius, else "stopped-short". The simulator and the Gymnasium env use it."""
+    if end == RUNNING:
+        return "interrupted"
+    if end == NOT_FINITE:
+        return "diverged"
+    if end == TIME_OUT:
+        return "timeout"
+    return "arrived" if true_range <= stop_radius else "stopped-short"
+
+
 STATUS_TEXT = {
     "arrived": "believed inside the stop radius and truly inside",
     "stopped-short": "believed inside the stop radius but truly outside",
@@ -228,13 +247,7 @@ class Trajectory:
 
     @property
     def status_name(self):
-        if self.end == RUNNING:
-            return "interrupted"
-        if self.end == NOT_FINITE:
-            return "diverged"
-        if self.end == TIME_OUT:
-            return "timeout"
-        return "arrived" if self.true_range <= self.stop_radius_m else "stopped-short"
+        return verdict(self.end, self.true_range, self.stop_radius_m)
 
     @property
     def reached(self):
@@ -606,4 +619,4 @@ def _run_lanes(runs, interruptible, stop):
 
 __all__ = ["simulate", "simulate_batch", "prepare_run", "run_prepared", "Trajectory",
            "loop_config", "initial_state", "draw_random",
-           "STATUSES", "EXIT_CODES"]
+           "STATUSES", "EXIT_CODES", "verdict"]

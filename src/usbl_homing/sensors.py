@@ -37,9 +37,8 @@ M_PINGS, M_DROPPED, M_RECEIVED, M_USED, M_REJECTED = 14, 15, 16, 17, 18
 M_OUTLIERS, M_OUTLIERS_REJECTED, M_GOOD_REJECTED, M_T_REACH = 19, 20, 21, 22
 N_METRICS = 23
 
-# Link state: [pending, t_ping, t_arrival, rho_ping, have_fix, t_fix, e_fix (3), outlier,
-# consecutive rejections]
-N_LINK = 11
+# Link state: [pending, t_ping, t_arrival, rho_ping, have_fix, t_fix, e_fix (3), outlier]
+N_LINK = 10
 
 
 def no_sensor_noise(max_tau=None):

@@ -18,40 +18,30 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import borrowed, njit, njit_inline, njit_internal, quotient, record
+from ._jit import borrowed, njit, njit_inline, njit_internal, record_of
 from . import geometry as G
-from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
-from .homing import _guard_current, law_arrays, law_core
-from .observer import observer_rate, observer_step_t
+from .baselines import N_BASELINE_STATE
+from .control_step import (A_E, A_FRESH, A_GUARDED, A_PATH, A_RHO, A_V2,  # noqa: F401
+                           A_VC_USED, C_INSIDE, C_STATUS, C_STEP, CURRENT_KNOWN,
+                           CURRENT_MODES, CURRENT_NONE, CURRENT_OBSERVER, ESTIMATE_RATES,
+                           N_AUX, N_COUNTERS, RATE_CERTAINTY_EQUIVALENCE, RATE_OBSERVER,
+                           VehicleState, continuous_rates, control_step, keep_belief,
+                           stop_count, told_current)
+from .homing import law_arrays
 from .rk4 import rk4_inplace
-from .geometry import (euler_zyx_tuple, norm, quat_to_rotmat, quat_to_rotmat_into,
-                       rotate_tuple)
+from .geometry import euler_zyx_tuple, norm, quat_to_rotmat, quat_to_rotmat_into
 from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED,
                       M_PATH, M_PEAK, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
-                      M_T_REACH, M_USED, N_LINK, N_METRICS, gate_accepts,
-                      onboard_measurements_into, predict_step_t, saturate_inplace,
+                      M_T_REACH, M_USED, N_LINK, N_METRICS, onboard_measurements_into,
                       true_position_body_t, usbl_fix_into)
 from .usbl import fix_from_geometry
-from .vehicle import N_PLANT, VehicleArrays, plant_rates
+from .vehicle import N_PLANT, VEHICLE_FIELDS, plant_rates  # noqa: F401 (re-exported)
 from .plant_full import (ACT_FINS, LOG_COLUMNS, N_ACT, N_FINS, N_SCRATCH, PLANT_FULL,
                          applied_for_log, full_rates)
 
 CONTINUOUS = 0
 SAMPLED = 1
 MODES = {"continuous": CONTINUOUS, "sampled": SAMPLED}
-
-# What the law is told of the current.
-CURRENT_NONE = 0  # the law assumes none (Section IV)
-CURRENT_KNOWN = 1  # the true current (Section V-A)
-CURRENT_OBSERVER = 2  # the observer's estimate (Sections V-B, V-C)
-CURRENT_MODES = {"none": CURRENT_NONE, "known": CURRENT_KNOWN, "observer": CURRENT_OBSERVER}
-
-# The rate of v̂_c fed to the law with the observer (eq. 27): the estimate treated as a current
-# constant in NED (certainty equivalence, v̂̇_c = -S(ω)v̂_c), or the whole rate of (25).
-RATE_CERTAINTY_EQUIVALENCE = 0
-RATE_OBSERVER = 1
-ESTIMATE_RATES = {"certainty-equivalence": RATE_CERTAINTY_EQUIVALENCE,
-                  "observer": RATE_OBSERVER}
 
 # How the kernel ended a run (what the vehicle can know); the verdict on the truth is
 # made from these and the true final range in ``runner.Trajectory``.
@@ -60,13 +50,9 @@ TIME_OUT = 0  # t_max elapsed
 BELIEVED_INSIDE = 1  # the measured or predicted range fell inside the stop radius
 NOT_FINITE = 2  # the state became non-finite
 
-# Per-run scalars kept between slices of a run (``RunState.aux``).
-A_V2, A_RHO, A_PATH, A_E, A_FRESH, A_GUARDED, A_VC_USED = 0, 1, 2, 3, 6, 7, 8
-N_AUX = 11
-# Counters (``RunState.counters``, int64): plant steps taken, status, consecutive control
-# instants with the belief inside the stop radius.
-C_STEP, C_STATUS, C_INSIDE = 0, 1, 2
-
+# Per-run scalars kept between slices (``RunState.aux``: the vehicle's belief, laid out by
+# control_step's A_* offsets, with the path length in A_PATH) and counters
+# (``RunState.counters``, int64: control_step's C_* offsets, plant steps and status included).
 # Closed-loop state: plant (13), d2 (3), observer ê (3), v̂_c (3).
 N_STATE = N_PLANT + 9
 D2 = slice(13, 16)
@@ -93,7 +79,7 @@ RunState = namedtuple("RunState", [
     "tau",  # the command being held (4)
     "z",  # error variables at the last evaluation (8)
     "aux",  # N_AUX scalars: V2, rho, path, e used (3), fresh, guarded, current used (3)
-    "counters",  # int64: step, status, instants inside
+    "counters",  # int64 (N_COUNTERS): step, status, the stop rule's count, gate, started
     "act",  # plant_full.N_ACT: applied τ (6), fin angles, fin commands, logged applied τ (6)
     "law_state",  # a baseline law's state (baselines.N_BASELINE_STATE)
 ])
@@ -103,6 +89,7 @@ LoopConfig = namedtuple("LoopConfig", [
     "veh_law", "usbl", "usbl_true", "sensors", "mode", "dt", "control_steps", "n_steps",
     "stop_radius", "log_every", "stop_confirmations", "plant_model", "full", "act",
     "law", "baseline",  # law: baselines.LAWS; baseline: baselines.BaselineGains
+    "vc0", "free_mode", "d20",  # v̂_c(0) (3); d20: control_step.FREE_*, the given one (3)
 ])  # plant_model: plant_full.PLANT_*; full, act: plant_full.FullArrays, ActuatorArrays
 
 
@@ -227,38 +214,14 @@ def law_current(t, X, R, omega, e, cfg):
 @njit_internal
 def current_for_law(t, X, R, omega, e, current_mode, estimate_rate, table):
     """``law_current`` on the fields it uses (the hot path passes no LoopConfig: each
-    call with it counts references to its ~50 arrays, about 0.5 µs)."""
+    call with it counts references to its ~50 arrays, about 0.5 µs): the NED current of
+    this run's table at t, told as ``control_step.told_current`` tells it."""
     zero = (0.0, 0.0, 0.0)
-    if current_mode == CURRENT_KNOWN:  # Section V-A, and its rates when it varies
-        c, c_dot, c_ddot = current_derivatives(t, table)
-        return G.mtv(R, c), G.mtv(R, c_dot), G.mtv(R, c_ddot), False
-    if current_mode == CURRENT_OBSERVER:
-        v_c = (X[19], X[20], X[21])
-        if estimate_rate == RATE_OBSERVER:
-            # The whole rate of (25): v̂̇_c = -S(ω)v̂_c - ẽ, i.e. Rᵀċ = -ẽ, with the innovation
-            # taken as constant in NED for ω̇_d (Rᵀc̈ = 0: by (26), d/dt(Rẽ) = -R(k_obs ẽ + ṽ_c)
-            # and ṽ_c ≈ -k_obs ẽ once ẽ follows ṽ_c; docs/theory-currents.md).
-            e_til = (e[0] - X[16], e[1] - X[17], e[2] - X[18])
-            return v_c, G.neg(e_til), zero, True
-        # Certainty equivalence (27): v̂_c treated as the constant current it estimates.
-        return v_c, zero, zero, True
-    return zero, zero, zero, False
-
-
-@njit_internal
-def keep_belief(aux, e, fresh, guarded, v_c, gains):
-    """What the law believed at this evaluation, for the log: the target position e (body),
-    whether it came from a fresh fix, and the current it used (after the estimate guard)."""
-    for i in range(3):
-        aux[A_E + i] = e[i]
-    aux[A_FRESH] = 1.0 if fresh else 0.0
-    aux[A_GUARDED] = 1.0 if guarded else 0.0
-    used = G.tup(v_c)
-    if guarded:  # the law scaled it back (an estimate, or a known current beyond V_d)
-        zero = (0.0, 0.0, 0.0)
-        used = _guard_current(used, zero, zero, gains.Vd, gains.current_limit)[0]
-    for i in range(3):
-        aux[A_VC_USED + i] = used[i]
+    c_ned = (zero, zero, zero)
+    if current_mode == CURRENT_KNOWN:
+        c_ned = current_derivatives(t, table)
+    return told_current(current_mode, estimate_rate, R, c_ned, (X[19], X[20], X[21]),
+                        (e[0] - X[16], e[1] - X[17], e[2] - X[18]))
 
 
 # Scratch of the continuous loop (``ContinuousWork``): R (3x3), the receivers' times of
@@ -313,12 +276,11 @@ def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rat
     e, d, rho = sense_into(X, target, usbl, R, times)
     v_r = (X[7], X[8], X[9])
     omega = (X[10], X[11], X[12])
-    d2 = (X[13], X[14], X[15])
     v_c, c_rate, c_accel, guard = current_for_law(t, X, R, omega, e, current_mode,
                                                   estimate_rate, table)
-    tau, omega_g, q, z, V2, _, _, guarded = law_core(
-        d, rho, v_r, v_c, c_rate, c_accel, omega, R, d2, (q_ref[0], q_ref[1], q_ref[2], q_ref[3]),
-        gains, veh_law, (0.0, 0.0, 0.0), False, guard)
+    tau, q, z, V2, guarded, d2_rate, de, dv = continuous_rates(
+        e, d, rho, v_r, omega, R, X[13:22], q_ref, (v_c, c_rate, c_accel, guard), gains,
+        veh_law, k_obs, current_mode == CURRENT_OBSERVER)
     vc = current_derivatives(t, table)[0]
     if full is None:
         plant_rates(X, tau, plant_params, vc, out)  # fills out[0:13]
@@ -331,18 +293,10 @@ def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rat
             fw[F_VC + i] = vc[i]
         full_rates(X, fw[F_TAU6:F_FINS], fw[F_FINS:F_VC], False, full, fw[F_VC:F_SCRATCH],
                    out, fw[F_SCRATCH:])
-    d2_rate = G.cross(omega_g, d2)
     for i in range(3):
         out[13 + i] = d2_rate[i]
-    if current_mode == CURRENT_OBSERVER:
-        de, dv = observer_rate((X[16], X[17], X[18]), (X[19], X[20], X[21]), e, v_r, omega,
-                               k_obs)
-        for i in range(3):
-            out[16 + i] = de[i]
-            out[19 + i] = dv[i]
-    else:
-        for i in range(16, N_STATE):
-            out[i] = 0.0
+        out[16 + i] = de[i]
+        out[19 + i] = dv[i]
     return tau, q, z, V2, rho, e, guarded, v_c
 
 
@@ -513,92 +467,35 @@ def all_finite(X):
 
 
 @njit_inline
-def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, table, veh, rng, law_state,
-                    z_out, R_m, s, T, current_mode, estimate_rate, law, gains, veh_law, baseline,
-                    k_obs, sound_speed):
-    """Sampled mode, one control instant: sensors, the USBL fix (or the prediction between
-    fixes), the current the law uses, the law (the paper's, or a baseline of baselines.py on
-    the same e_use, with its state ``law_state``), saturation; then d2 and the observer (or
-    the dead-reckoning predictor) are advanced over the control period. Mutates X, link,
-    metrics, law_state and the belief kept in ``aux`` (e used, fresh fix, guarded, current
-    used); the new command replaces ``tau_prev`` (once the accelerometer has read it), q
-    goes into ``q_ref``, z into ``z_out`` and the measured attitude into ``R_m`` (3x3
-    scratch), so nothing is allocated. ``table``, ``veh``: this run's current
-    (current_pieces) and plant vehicle; the rest (``s``: SensorConfig, ``T``: the control
-    period, then LoopConfig's fields of the same names, ``sound_speed`` the assumed array's)
-    is shared by the runs of a batch, unpacked once per kernel call: a LoopConfig read at
-    every instant counts references to its ~50 arrays (about 0.5 µs an instant).
-    Returns (V2, rho). Inlined into the kernel (``lanes.advance_lanes``)."""
-    v_r, omega, accel = onboard_measurements_into(X, tau_prev, s, veh, rng, R_m)
-    if current_mode == CURRENT_OBSERVER:
-        v_c = (X[19], X[20], X[21])
-    else:
-        v_c = current_for_law(t, X, R_m, omega, (0.0, 0.0, 0.0), current_mode,
-                              estimate_rate, table)[0]
-
-    # The fix delivered since the last instant, brought forward to now (age t - t_fix).
-    fresh = False
-    e_use = (X[16], X[17], X[18])
-    if link[4] > 0.5:
+def control_instant(t, X, vs, link, metrics, table, veh, rng, R_m, s, T, step_cfg):
+    """Sampled mode, one control instant of a simulated vehicle: its sensors
+    (``sensors.onboard_measurements_into``: the accelerometer reads the command still held
+    in ``vs.tau``, the attitude goes into ``R_m``, 3x3 scratch), the fix the link delivered
+    since the last instant, the current of this run's ``table`` at t, then the vehicle's own
+    ``control_step.control_step`` on its state ``vs`` (VehicleState: views of the RunState)
+    with ``step_cfg`` (StepConfig); the link and metrics count what happened. ``veh``: the
+    run's plant vehicle (accelerometer); ``s``: the SensorConfig; ``T``: the control
+    period. Returns (V2, rho). Inlined into the kernel (``lanes.advance_lanes``)."""
+    v_r, omega, accel = onboard_measurements_into(X, vs.tau, s, veh, rng, R_m)
+    have_fix = link[4] > 0.5
+    if have_fix:
         link[4] = 0.0
         metrics[M_RECEIVED] += 1
-        e_fix = (link[6], link[7], link[8])
-        age = t - link[5]
-        if age > 0.0:  # ė = -v_r - v_c - S(ω)e over the age
-            e_fix = G.add(e_fix, G.scale(age, G.sub(G.sub(G.neg(v_r), v_c),
-                                                    G.cross(omega, e_fix))))
-        accept = True
-        if s.gate and not gate_accepts(e_fix, (X[16], X[17], X[18]), s, sound_speed):
-            link[10] += 1
-            accept = link[10] > s.gate_max_rejections  # re-acquire after a run of rejections
-        if accept:
-            link[10] = 0.0
-            fresh = True
-            e_use = e_fix
-            metrics[M_USED] += 1
+    zero = (0.0, 0.0, 0.0)
+    c_ned = (zero, zero, zero)
+    if step_cfg.current_mode == CURRENT_KNOWN:
+        c_ned = current_derivatives(t, table)
+    V2, rho, fresh, rejected, flags, _, _ = control_step(
+        vs, T, have_fix, (link[6], link[7], link[8]), t - link[5], v_r, omega, R_m, accel,
+        c_ned, step_cfg)
+    if fresh:
+        metrics[M_USED] += 1
+    elif rejected:
+        metrics[M_REJECTED] += 1
+        if link[9] > 0.5:
+            metrics[M_OUTLIERS_REJECTED] += 1
         else:
-            metrics[M_REJECTED] += 1
-            if link[9] > 0.5:
-                metrics[M_OUTLIERS_REJECTED] += 1
-            else:
-                metrics[M_GOOD_REJECTED] += 1
-    rho = norm(e_use)
-    d = (e_use[0] / rho, e_use[1] / rho, e_use[2] / rho)
-    # The observer's innovation this instant (zero without a fresh fix: no measurement).
-    e_obs = e_use if fresh else (X[16], X[17], X[18])
-    vc_t, c_rate, c_accel, guard = current_for_law(t, X, R_m, omega, e_obs, current_mode,
-                                                    estimate_rate, table)
-    if law == LAW_BATISTA:
-        tau_t, omega_g, q_t, z_t, V2, _, _, guarded = law_core(
-            d, rho, v_r, vc_t, c_rate, c_accel, omega, R_m,
-            (X[13], X[14], X[15]), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), gains,
-            veh_law, accel, s.use_accel, guard)
-        d2 = rotate_tuple(G.scale(T, omega_g), (X[13], X[14], X[15]))  # exp(S(ω_g) T) d2
-        X[13], X[14], X[15] = d2[0], d2[1], d2[2]
-    else:  # a baseline on the same e_use; z carries its own errors, q_ref is left as is
-        tau_t, z_t = baseline_step(law, e_use, v_r, omega, R_m, T, baseline,
-                                   law_state, s)
-        q_t = (q_ref[0], q_ref[1], q_ref[2], q_ref[3])
-        V2 = 0.0
-        guarded = False
-    tau = tau_prev  # the held command: read above (onboard_measurements), replaced here
-    for i in range(4):
-        tau[i] = tau_t[i]
-        q_ref[i] = q_t[i]
-    for i in range(8):
-        z_out[i] = z_t[i]
-    keep_belief(aux, e_use, fresh, guarded, vc_t, gains)
-    flags = saturate_inplace(tau, s)
-    if fresh and current_mode == CURRENT_OBSERVER:
-        a, b = observer_step_t((X[16], X[17], X[18]), (X[19], X[20], X[21]), e_use, v_r, omega,
-                               k_obs, T)
-    elif fresh:
-        a, b = predict_step_t(e_use, v_c, v_r, omega, T)
-    else:
-        a, b = predict_step_t((X[16], X[17], X[18]), v_c, v_r, omega, T)
-    for i in range(3):
-        X[16 + i] = a[i]
-        X[19 + i] = b[i]
+            metrics[M_GOOD_REJECTED] += 1
     for i in range(4):
         if flags[i]:
             metrics[M_SAT + i] += T
@@ -664,20 +561,15 @@ def current_step_mean(t, dt, table, out):
 
 
 @njit_internal
-def termination(step, t, X, rho, V2, stop_radius, stop_confirmations, n_steps, counters,
-                metrics):
-    """After the law has run at ``step``: (done, status). The stop rule is the vehicle's:
-    its measured or predicted range ``rho`` inside the stop radius at ``stop_confirmations``
-    consecutive evaluations; the verdict on the truth comes later."""
+def termination(step, t, X, V2, stop_confirmations, n_steps, counters, metrics):
+    """After the law has run at ``step``: (done, status). The stop rule is the vehicle's
+    (``control_step.stop_count``, counted in ``counters[C_INSIDE]``): ``stop_confirmations``
+    consecutive fresh fixes inside the stop radius; the verdict on the truth comes later."""
     if not all_finite(X) or not np.isfinite(V2):
         return True, NOT_FINITE
-    if rho < stop_radius:
-        counters[C_INSIDE] += 1
-        if counters[C_INSIDE] >= stop_confirmations:
-            metrics[M_T_REACH] = t
-            return True, BELIEVED_INSIDE
-    else:
-        counters[C_INSIDE] = 0
+    if counters[C_INSIDE] >= stop_confirmations:
+        metrics[M_T_REACH] = t
+        return True, BELIEVED_INSIDE
     return step >= n_steps, TIME_OUT
 
 
@@ -700,20 +592,12 @@ def new_run_state(X0, q_ref0):
     metrics[M_T_REACH] = -1.0  # not reached
     aux = np.zeros(N_AUX)
     aux[A_RHO] = np.inf
-    counters = np.zeros(3, dtype=np.int64)
+    counters = np.zeros(N_COUNTERS, dtype=np.int64)
     counters[C_STATUS] = RUNNING
     return RunState(X=np.array(X0, dtype=float), q_ref=np.array(q_ref0, dtype=float),
                     metrics=metrics, link=np.zeros(N_LINK), tau=np.zeros(4), z=np.zeros(8),
                     aux=aux, counters=counters, act=np.zeros(N_ACT),
                     law_state=np.zeros(N_BASELINE_STATE))
-
-
-def record_of(parts, names=None):
-    """A namedtuple of scalars and arrays (UsblArrays, SensorConfig, GainArrays,
-    VehicleArrays) as a ``_jit.record`` of copies of its fields (``names``: those to keep,
-    default all), which the kernels read as they read the namedtuple. Built from the
-    LoopConfig at each kernel call, so it always holds the LoopConfig's values."""
-    return record(**{name: getattr(parts, name) for name in (names or parts._fields)})
 
 
 def records_of(parts_list, names=None):
@@ -729,10 +613,6 @@ KernelRecords = namedtuple("KernelRecords", ["usbl", "usbl_true", "sensors", "ga
                                              "veh_law"])
 
 
-# A vehicle as a record (the law's; each lane's plant vehicle, for the accelerometer): every
-# VehicleArrays field but ``flat``, which numpy.record.flat would hide (neither
-# ``homing.law_core`` nor ``vehicle.linear_acceleration`` reads it).
-VEHICLE_FIELDS = tuple(name for name in VehicleArrays._fields if name != "flat")
 
 
 def kernel_records(cfg):
@@ -816,8 +696,9 @@ def continuous_kernel(st, cc, log, step_end, full):
         aux[A_V2] = V2
         aux[A_RHO] = rho
         keep_belief(aux, e, True, guarded, v_c, gains)
-        done, status = termination(step, t, X, rho, V2, stop_radius, stop_confirmations,
-                                   n_steps, counters, metrics)
+        counters[C_INSIDE] = stop_count(counters[C_INSIDE], True, rho, stop_radius)
+        done, status = termination(step, t, X, V2, stop_confirmations, n_steps, counters,
+                                   metrics)
         log_now = step == next_log
         if log_now:
             next_log += log_every

@@ -25,6 +25,11 @@ VehicleArrays = namedtuple(
     "VehicleArrays", ["M", "Minv", "J", "Jinv", "lin", "quad", "r_B", "W", "B", "flat"]
 )  # flat: the same parameters in one vector (PARAMS_* offsets), as the plant's rates read them
 
+# A vehicle as a record (``_jit.record_of``: the law's; each lane's plant vehicle, for the
+# accelerometer): every VehicleArrays field but ``flat``, which numpy.record.flat would hide
+# (neither ``homing.law_core`` nor ``linear_acceleration`` reads it).
+VEHICLE_FIELDS = tuple(name for name in VehicleArrays._fields if name != "flat")
+
 # Offsets of the parameters in VehicleArrays.flat (3x3 matrices row-major).
 P_M, P_MINV, P_J, P_JINV, P_LIN, P_QUAD, P_RB, P_W, P_B = 0, 9, 18, 27, 36, 42, 48, 51, 52
 N_PARAMS = 53

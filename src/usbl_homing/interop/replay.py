@@ -144,7 +144,6 @@ def replay(bag, topics, sc):
     last_fix = -1
     running = False
     arrival = None
-    inside = 0  # consecutive commanded instants with the law's range inside the stop radius
     k = 0
     while start + k * period_ns <= end:
         ns = start + k * period_ns
@@ -188,7 +187,6 @@ def replay(bag, topics, sc):
             if running:
                 counts["restarts"] += 1
             running = False
-            inside = 0
             ctl.reset()
             row["status"] = ";".join(dict.fromkeys(problems + blocking))
             row["commanded"] = 0
@@ -234,8 +232,7 @@ def replay(bag, topics, sc):
                     **dict(zip(("vc_hat_n", "vc_hat_e", "vc_hat_d"), vc_ned)),
                     "guarded": int(cmd.current_guarded),
                     "arrived": int(cmd.range_m < sc.stop_radius)})
-        inside = inside + 1 if cmd.range_m < sc.stop_radius else 0
-        if arrival is None and inside >= sc.stop_confirmations:  # the simulator's stop rule
+        if arrival is None and ctl.believes_arrived:  # the vehicle's stop rule (fresh fixes)
             arrival = ns * 1e-9
         rows.append(row)
     summary = {"scenario": sc.name, "control_period_s": sc.control_period,
