@@ -352,8 +352,10 @@ GOLDEN_COMMIT = GOLDEN.pop("_commit")
 @pytest.mark.parametrize("key", sorted(GOLDEN))
 def test_reduced_plant_agrees_with_the_golden_runs(key):
     """A stored golden, compared with a tolerance (goldens come from another machine: numpy's
-    BLAS kernel and so the last bits differ between CPUs). Runs stored from main without the
-    full plant (commit GOLDEN_COMMIT, by tests/data/make_golden_reduced.py, on an Intel Xeon):
+    BLAS kernel and so the last bits differ between CPUs). paper-1/0 stored from main without
+    the full plant (commit GOLDEN_COMMIT, by tests/data/make_golden_reduced.py, on an Intel
+    Xeon); monte-carlo/3 and paper-3/1 remade (their own ``commit`` and ``why``, on an AMD
+    EPYC) when the sampled law's state began to start from the first fix:
     the reduced plant's end, status and row count exactly, its final state and metrics to
     rtol 1e-9. Bit-for-bit equality is asserted only between results computed on one machine
     (test_lanes.py, test_campaign.py, test_verdicts.py)."""
