@@ -232,8 +232,8 @@ FIELDS = [
     _F("simulation.log_every", "integer", 10, low=1, high=1e9,
        doc="plant steps per logged row"),
     _F("simulation.stop_confirmations", "integer", 1, low=1, high=1e6,
-       doc="the vehicle stops when its range (fix or prediction) has been inside the stop "
-           "radius at this many consecutive control instants"),
+       doc="the vehicle stops when this many consecutive fresh USBL fixes were inside the "
+           "stop radius (an instant without a fix leaves the count as it is)"),
     # sensors (sampled mode)
     _F("sensors.dvl_sigma_mps", "number", 0.0, low=0.0, high=10.0, unit="m/s", modes=SAMPLED,
        doc="DVL noise, each axis"),
