@@ -27,6 +27,9 @@ import numpy as np
 from ._jit import njit, njit_inline, njit_internal
 from . import geometry as G
 from .baselines import LAW_BATISTA, baseline_step
+from .layouts import (A_E, A_FRESH, A_GUARDED, A_PATH, A_RHO, A_V2, A_VC_USED,  # noqa: F401
+                      C_INSIDE, C_REJECTED, C_STARTED, C_STATUS, C_STEP, N_AUX, N_COUNTERS,
+                      N_X, X_D2, X_E, X_VC)
 from .homing import _guard_current, initial_free_direction, law_core
 from .observer import observer_rate, observer_step_t
 from .sensors import gate_accepts, predict_step_t, saturate_inplace
@@ -48,18 +51,7 @@ ESTIMATE_RATES = {"certainty-equivalence": RATE_CERTAINTY_EQUIVALENCE,
 # given (``homing.initial_free_direction``).
 FREE_LEVEL, FREE_MINIMAL, FREE_GIVEN = 0, 1, 2
 
-# VehicleState.x: d2 (3), ê (3), v̂_c (3) (the simulator's closed-loop state X[13:22]).
-X_D2, X_E, X_VC = 0, 3, 6
-N_X = 9
-# VehicleState.aux, the belief (float): V2, ρ used, [a slot of the simulator's: path length],
-# e used (3), fresh fix, current guarded, current used after the guard (3).
-A_V2, A_RHO, A_PATH, A_E, A_FRESH, A_GUARDED, A_VC_USED = 0, 1, 2, 3, 6, 7, 8
-N_AUX = 11
-# VehicleState.counters (int64): [two slots of the simulator's: plant steps, status], the stop
-# rule's count of consecutive fresh fixes inside, consecutive fixes refused by the gate,
-# started (the law's state set from a first fix).
-C_STEP, C_STATUS, C_INSIDE, C_REJECTED, C_STARTED = 0, 1, 2, 3, 4
-N_COUNTERS = 5
+# The state's layouts (X_*, A_*, C_*): layouts.py.
 
 VehicleState = namedtuple("VehicleState", [
     "x",  # N_X: d2, ê, v̂_c

@@ -16,6 +16,7 @@ from gymnasium import spaces
 from .controller import HomingController, Measurement
 from .control_step import stop_count
 from .geometry import rotmat_to_quat
+from .layouts import L_E_FIX, L_HAVE_FIX, L_PENDING, L_RHO_PING, L_T_ARRIVAL, L_T_FIX
 from .runner import STATUSES, draw_random, initial_state, loop_config, plant_vehicle, verdict
 from .scenario import Scenario, load_scenario
 from .sensors import M_RECEIVED, N_LINK, N_METRICS, onboard_measurements
@@ -144,8 +145,8 @@ class HomingEnv(gymnasium.Env):
         t = self.step_index * self.cfg.dt
         c, link = self.cfg, self.link
         times = np.empty(c.usbl_true.receivers.shape[0])  # scratch: times of arrival
-        if link[0] > 0.5 and t >= link[2]:
-            deliver(t, self.x, link[3], link, self.metrics, c.target, c.sensors, c.usbl,
+        if link[L_PENDING] > 0.5 and t >= link[L_T_ARRIVAL]:
+            deliver(t, self.x, link[L_RHO_PING], link, self.metrics, c.target, c.sensors, c.usbl,
                     c.usbl_true, self.rng, times)
         if self.step_index % self.ping_steps == 0:
             ping(t, self.x, link, self.metrics, c.target, c.sensors, c.usbl, c.usbl_true,
@@ -158,10 +159,11 @@ class HomingEnv(gymnasium.Env):
         noisy_attitude = s.roll_pitch_sigma > 0 or s.yaw_sigma > 0
         q = rotmat_to_quat(R_m) if noisy_attitude else self.x[3:7].copy()
         fix, fresh, age = np.zeros(3), 0, 0.0
-        if self.link[4] > 0.5:  # a fix arrived since the last instant
-            self.link[4] = 0.0
+        if self.link[L_HAVE_FIX] > 0.5:  # a fix arrived since the last instant
+            self.link[L_HAVE_FIX] = 0.0
             self.metrics[M_RECEIVED] += 1
-            fix, fresh, age = self.link[6:9].copy(), 1, t - self.link[5]
+            fix = self.link[L_E_FIX:L_E_FIX + 3].copy()
+            fresh, age = 1, t - self.link[L_T_FIX]
         obs = {"usbl_fix_m": fix, "usbl_fix_fresh": fresh,
                "usbl_fix_age_s": np.array([age]), "velocity_water_mps": v_r,
                "angular_velocity_radps": omega, "attitude_quat": q}

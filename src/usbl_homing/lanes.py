@@ -28,6 +28,8 @@ from .geometry import renormalize_quat_at
 from .plant_full import ACT_FINS, N_SCRATCH, PLANT_FULL, allocate, move_fins, rk4_full_inplace
 from .sensors import M_EFFORT, M_PATH, M_PEAK
 from .control_step import StepConfig, VehicleState
+from .layouts import (ACT_FIN_ANGLES, ACT_FIN_COMMANDS, ACT_LOGGED, ACT_TAU6, L_PENDING,
+                      L_RHO_PING, L_T_ARRIVAL, N_STATE, X_LAW, X_VEL)
 from .simulation import (A_PATH, C_STATUS, C_STEP, TIME_OUT, RunState, control_instant, current_into, current_step_mean, deliver,
                          keep_alive, log_actuators, ping, termination, write_row)
 from .vehicle import N_PARAMS, N_PLANT, plant_rates_at
@@ -221,7 +223,7 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
         while j >= 0:  # downwards: a lane that ends takes the last slot's lane (already done)
             lane = slot_lane[j]
             log_now = step == next_log[lane]
-            if not (common or log_now or (blink[lane, 0] > 0.5 and t >= blink[lane, 2])):
+            if not (common or log_now or (blink[lane, L_PENDING] > 0.5 and t >= blink[lane, L_T_ARRIVAL])):
                 j -= 1
                 continue
             link = blink[lane]
@@ -233,19 +235,20 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
             table = tables[lane, :table_rows[lane]]
             done = False
             status = TIME_OUT
-            if link[0] > 0.5 and t >= link[2]:
-                deliver(t, X, link[3], link, metrics, target, sensors, usbl, usbl_true, rng,
+            if link[L_PENDING] > 0.5 and t >= link[L_T_ARRIVAL]:
+                deliver(t, X, link[L_RHO_PING], link, metrics, target, sensors, usbl, usbl_true, rng,
                         times)
             if step % ping_steps == 0:
                 ping(t, X, link, metrics, target, sensors, usbl, usbl_true, rng, times)
             if at_control:
-                vs = VehicleState(x=X[13:22], q_ref=bq_ref[lane], tau=tau, z=bz[lane],
+                vs = VehicleState(x=X[X_LAW:N_STATE], q_ref=bq_ref[lane], tau=tau, z=bz[lane],
                                   aux=aux, counters=bcounters[lane], law_state=blaw[lane])
                 V2, rho = control_instant(t, X, vs, link, metrics, table, vehs[lane], rng,
                                           R_m, sensors, T, step_cfg)
                 if full:
                     act = bact[lane]
-                    allocate(tau, X[7], act_arrays, act[0:6], act[10:14])
+                    allocate(tau, X[X_VEL], act_arrays, act[ACT_TAU6:ACT_TAU6 + 6],
+                             act[ACT_FIN_COMMANDS:ACT_LOGGED])
                 # the state only matters to the law at its instants: check it there
                 done, status = termination(step, t, X, V2, stop_confirmations, n_steps,
                                            bcounters[lane], metrics)
@@ -299,10 +302,12 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
                     x[i] = S[(R_X + i) * L + j]
                 for i in range(3):
                     vc[i] = S[(R_VC + i) * L + j]
-                rk4_full_inplace(x, act[0:6], act[6:10], fins_on, dt, full_arrays, vc, work,
+                rk4_full_inplace(x, act[ACT_TAU6:ACT_TAU6 + 6],
+                                 act[ACT_FIN_ANGLES:ACT_FIN_COMMANDS], fins_on, dt, full_arrays, vc, work,
                                  scratch)
                 if fins_on:
-                    move_fins(act[6:10], act[10:14], dt, act_arrays)
+                    move_fins(act[ACT_FIN_ANGLES:ACT_FIN_COMMANDS],
+                              act[ACT_FIN_COMMANDS:ACT_LOGGED], dt, act_arrays)
                 for i in range(N_PLANT):
                     S[(R_X + i) * L + j] = x[i]
         else:

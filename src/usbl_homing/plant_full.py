@@ -25,6 +25,7 @@ from importlib import resources
 import numpy as np
 
 from ._jit import njit, njit_inline
+from .layouts import APPLIED_NAMES, FIN_NAMES, LOG_COLUMNS, N_ACT, N_FINS  # noqa: F401
 from .rk4 import rk4_inplace
 from .vehicle import N_PLANT, ParameterError, kinematics_into
 
@@ -40,15 +41,7 @@ VEL = "uvwpqr"  # velocity letters
 # Fin channels: rudder (yaw), stern planes (pitch), bow planes (pitch, ganged to the stern
 # planes), differential stern planes (roll).
 FIN_CHANNELS = ("r", "s", "b", "d")
-FIN_NAMES = ("fin_rudder", "fin_stern", "fin_bow", "fin_roll")
-N_FINS = 4
-APPLIED_NAMES = ("tau_applied_u", "tau_applied_v", "tau_applied_w", "tau_applied_p",
-                 "tau_applied_q", "tau_applied_r")
-# Columns appended at the end of simulation.COLUMNS.
-LOG_COLUMNS = APPLIED_NAMES + FIN_NAMES
 N_LOG = len(LOG_COLUMNS)
-# simulation.RunState.act: applied τ (6), fin angles (4), fin commands (4), logged applied τ (6)
-N_ACT = 20
 N_SCRATCH = 19  # floats of scratch full_rates needs
 # Cross-flow strips of the midpoint rule (MSS npsauv.m uses 11 points L/10 apart).
 N_STRIPS = 20

@@ -19,6 +19,7 @@ from .simulation import (BELIEVED_INSIDE, C_STATUS, C_STEP, COLUMNS, CURRENT_MOD
                          VEHICLE_FIELDS, kernel_records, new_run_state, records_of, write_row)
 from .checks import check_start
 from .control_step import FREE_GIVEN, FREE_LEVEL, FREE_MINIMAL
+from .layouts import XV_D2, XV_E, XV_VC
 from .plant_full import loop_arrays
 from .scenario import POLAR_START, CurrentWarning, ScenarioError
 from .sensors import (M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED, M_PATH,
@@ -183,9 +184,9 @@ def initial_state(sc, cfg=None):
         if np.linalg.norm(perp) < 1e-6 * np.linalg.norm(d2):
             raise ScenarioError("initial.free_direction_body: must not be parallel to the initial "
                              f"target direction d(t0) = {np.round(d, 6).tolist()}")
-    X[13:16] = d2
-    X[16:19] = e
-    X[19:22] = sc.current_estimate0_body
+    X[XV_D2:XV_D2 + 3] = d2
+    X[XV_E:XV_E + 3] = e
+    X[XV_VC:XV_VC + 3] = sc.current_estimate0_body
     return X
 
 

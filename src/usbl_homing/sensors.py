@@ -15,6 +15,9 @@ from . import geometry as G
 from ._jit import njit, quotient
 from .geometry import (euler_zyx_tuple, matTvec, norm, quat_to_rotmat, quat_to_rotmat_into,
                        rotmat_entries, rotmat_from_euler_zyx_into)
+from .layouts import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS,  # noqa: F401
+                      M_OUTLIERS_REJECTED, M_PATH, M_PEAK, M_PINGS, M_RECEIVED, M_REJECTED,
+                      M_SAT, M_SAT_ANY, M_T_REACH, M_USED, N_LINK, N_METRICS)
 from .rk4 import rk4_pair
 from .usbl import (estimate_position, measure, position_from_direction_t, times_into,
                    times_product)
@@ -31,14 +34,7 @@ SensorConfig = namedtuple("SensorConfig", [
     "saturate", "max_tau",
 ])
 
-# Indices into the metrics array returned by the run.
-M_PATH, M_EFFORT, M_PEAK, M_SAT, M_SAT_ANY = 0, 1, 5, 9, 13
-M_PINGS, M_DROPPED, M_RECEIVED, M_USED, M_REJECTED = 14, 15, 16, 17, 18
-M_OUTLIERS, M_OUTLIERS_REJECTED, M_GOOD_REJECTED, M_T_REACH = 19, 20, 21, 22
-N_METRICS = 23
-
-# Link state: [pending, t_ping, t_arrival, rho_ping, have_fix, t_fix, e_fix (3), outlier]
-N_LINK = 10
+# The metrics and link layouts (M_*, N_METRICS, N_LINK): layouts.py.
 
 
 def no_sensor_noise(max_tau=None):

@@ -29,6 +29,13 @@ from .control_step import (A_E, A_FRESH, A_GUARDED, A_PATH, A_RHO, A_V2,  # noqa
                            stop_count, told_current)
 from .homing import law_arrays
 from .rk4 import rk4_inplace
+from .layouts import (ACT_FIN_ANGLES, ACT_FIN_COMMANDS, ACT_LOGGED, ACT_TAU6,  # noqa: F401
+                      COL, COLUMNS, L_E_FIX, L_HAVE_FIX, L_OUTLIER, L_PENDING, L_RHO_PING,
+                      L_T_ARRIVAL, L_T_FIX, L_T_PING, LOG_APPLIED, LOG_E, LOG_ETIL,
+                      LOG_EULER, LOG_FINS, LOG_FRESH, LOG_GUARDED, LOG_POS, LOG_RATE, LOG_RHO,
+                      LOG_T, LOG_TAU, LOG_TRUE_RANGE, LOG_V2, LOG_VC, LOG_VC_HAT,
+                      LOG_VEL_GROUND, LOG_VEL_WATER, LOG_Z, N_COLUMNS, N_STATE, X_LAW, X_POS,
+                      X_RATE, X_VEL, XV_D2, XV_E, XV_VC)
 from .geometry import euler_zyx_tuple, norm, quat_to_rotmat, quat_to_rotmat_into
 from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED,
                       M_PATH, M_PEAK, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
@@ -53,23 +60,10 @@ NOT_FINITE = 2  # the state became non-finite
 # Per-run scalars kept between slices (``RunState.aux``: the vehicle's belief, laid out by
 # control_step's A_* offsets, with the path length in A_PATH) and counters
 # (``RunState.counters``, int64: control_step's C_* offsets, plant steps and status included).
-# Closed-loop state: plant (13), d2 (3), observer ê (3), v̂_c (3).
-N_STATE = N_PLANT + 9
-D2 = slice(13, 16)
-OBS = slice(16, 22)
-
-COLUMNS = (
-    "t", "x", "y", "z", "qw", "qx", "qy", "qz", "roll", "pitch", "yaw",
-    "u", "v", "w", "ur", "vr", "wr", "p", "q", "r",
-    "tau_u", "tau_p", "tau_q", "tau_r", "rho",
-    "z1", "z2", "z3_x", "z3_y", "z3_z", "z4_x", "z4_y", "z4_z", "V2",
-    "vc_n", "vc_e", "vc_d", "vc_hat_n", "vc_hat_e", "vc_hat_d",
-    "etil_n", "etil_e", "etil_d",
-    "e_x", "e_y", "e_z", "fix_fresh", "guarded", "true_range",
-) + LOG_COLUMNS  # plant_full: applied forces/torques (tau_applied_*) and fin angles (fin_*)
-N_COLUMNS = len(COLUMNS)
-COL = {name: k for k, name in enumerate(COLUMNS)}
-LOG0 = COL[LOG_COLUMNS[0]]  # first plant_full column (a constant for the kernels)
+# Closed-loop state X: plant (13), then the vehicle's law state d2 (3), ê (3), v̂_c (3); the
+# log's columns (COLUMNS, COL): layouts.py.
+D2 = slice(XV_D2, XV_D2 + 3)
+OBS = slice(XV_E, XV_VC + 3)
 
 RunState = namedtuple("RunState", [
     "X",  # closed-loop state (N_STATE)
@@ -220,8 +214,8 @@ def current_for_law(t, X, R, omega, e, current_mode, estimate_rate, table):
     c_ned = (zero, zero, zero)
     if current_mode == CURRENT_KNOWN:
         c_ned = current_derivatives(t, table)
-    return told_current(current_mode, estimate_rate, R, c_ned, (X[19], X[20], X[21]),
-                        (e[0] - X[16], e[1] - X[17], e[2] - X[18]))
+    return told_current(current_mode, estimate_rate, R, c_ned, (X[XV_VC], X[XV_VC + 1],
+                        X[XV_VC + 2]), (e[0] - X[XV_E], e[1] - X[XV_E + 1], e[2] - X[XV_E + 2]))
 
 
 # Scratch of the continuous loop (``ContinuousWork``): R (3x3), the receivers' times of
@@ -274,12 +268,12 @@ def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rat
     the kernel passes it ``borrowed`` arrays, so the call counts no references. Not inlined:
     numba decides ``full is None`` when compiling only on a function's own argument."""
     e, d, rho = sense_into(X, target, usbl, R, times)
-    v_r = (X[7], X[8], X[9])
-    omega = (X[10], X[11], X[12])
+    v_r = (X[X_VEL], X[X_VEL + 1], X[X_VEL + 2])
+    omega = (X[X_RATE], X[X_RATE + 1], X[X_RATE + 2])
     v_c, c_rate, c_accel, guard = current_for_law(t, X, R, omega, e, current_mode,
                                                   estimate_rate, table)
     tau, q, z, V2, guarded, d2_rate, de, dv = continuous_rates(
-        e, d, rho, v_r, omega, R, X[13:22], q_ref, (v_c, c_rate, c_accel, guard), gains,
+        e, d, rho, v_r, omega, R, X[X_LAW:N_STATE], q_ref, (v_c, c_rate, c_accel, guard), gains,
         veh_law, k_obs, current_mode == CURRENT_OBSERVER)
     vc = current_derivatives(t, table)[0]
     if full is None:
@@ -294,9 +288,9 @@ def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rat
         full_rates(X, fw[F_TAU6:F_FINS], fw[F_FINS:F_VC], False, full, fw[F_VC:F_SCRATCH],
                    out, fw[F_SCRATCH:])
     for i in range(3):
-        out[13 + i] = d2_rate[i]
-        out[16 + i] = de[i]
-        out[19 + i] = dv[i]
+        out[XV_D2 + i] = d2_rate[i]
+        out[XV_E + i] = de[i]
+        out[XV_VC + i] = dv[i]
     return tau, q, z, V2, rho, e, guarded, v_c
 
 
@@ -399,51 +393,52 @@ def write_row(log, row, t, st, target, current_table, current_mode):
     vcb = G.mtv(R, vc)
     eul = euler_zyx_tuple(R)
     out = log[row]
-    out[0] = t
+    out[LOG_T] = t
     for i in range(7):
-        out[1 + i] = X[i]  # x, y, z, qw, qx, qy, qz
+        out[LOG_POS + i] = X[X_POS + i]  # x, y, z, qw, qx, qy, qz
     for i in range(3):
-        out[8 + i] = eul[i]
-        out[11 + i] = X[7 + i] + vcb[i]  # over ground
-        out[14 + i] = X[7 + i]  # relative to the water
-        out[17 + i] = X[10 + i]
-        out[34 + i] = vc[i]
+        out[LOG_EULER + i] = eul[i]
+        out[LOG_VEL_GROUND + i] = X[X_VEL + i] + vcb[i]  # over ground
+        out[LOG_VEL_WATER + i] = X[X_VEL + i]  # relative to the water
+        out[LOG_RATE + i] = X[X_RATE + i]
+        out[LOG_VC + i] = vc[i]
     for i in range(4):
-        out[20 + i] = tau[i]
-    out[24] = aux[A_RHO]
+        out[LOG_TAU + i] = tau[i]
+    out[LOG_RHO] = aux[A_RHO]
     for i in range(8):
-        out[25 + i] = z[i]
-    out[33] = aux[A_V2]
-    for i in range(37, 43):
-        out[i] = 0.0
+        out[LOG_Z + i] = z[i]
+    out[LOG_V2] = aux[A_V2]
+    for i in range(6):
+        out[LOG_VC_HAT + i] = 0.0  # and LOG_ETIL
     if current_mode != CURRENT_NONE:  # the current the law used, after the guard, in NED
         vch = G.mv(R, (aux[A_VC_USED], aux[A_VC_USED + 1], aux[A_VC_USED + 2]))
         for i in range(3):
-            out[37 + i] = vch[i]
+            out[LOG_VC_HAT + i] = vch[i]
     dx, dy, dz = target[0] - X[0], target[1] - X[1], target[2] - X[2]
     if current_mode == CURRENT_OBSERVER:
         e_true = G.mtv(R, (dx, dy, dz))
-        etil = G.mv(R, (e_true[0] - X[16], e_true[1] - X[17], e_true[2] - X[18]))
+        etil = G.mv(R, (e_true[0] - X[XV_E], e_true[1] - X[XV_E + 1], e_true[2] - X[XV_E + 2]))
         for i in range(3):
-            out[40 + i] = etil[i]
+            out[LOG_ETIL + i] = etil[i]
     for i in range(3):
-        out[43 + i] = aux[A_E + i]
-    out[46] = aux[A_FRESH]
-    out[47] = aux[A_GUARDED]
-    out[48] = np.sqrt(dx * dx + dy * dy + dz * dz)
-    for i in range(6):  # plant_full.LOG_COLUMNS, kept by log_actuators
-        out[LOG0 + i] = st.act[14 + i]
+        out[LOG_E + i] = aux[A_E + i]
+    out[LOG_FRESH] = aux[A_FRESH]
+    out[LOG_GUARDED] = aux[A_GUARDED]
+    out[LOG_TRUE_RANGE] = np.sqrt(dx * dx + dy * dy + dz * dz)
+    for i in range(6):  # plant_full's applied force, kept by log_actuators
+        out[LOG_APPLIED + i] = st.act[ACT_LOGGED + i]
     for i in range(N_FINS):
-        out[LOG0 + 6 + i] = st.act[6 + i]
+        out[LOG_FINS + i] = st.act[ACT_FIN_ANGLES + i]
 
 
 @njit_internal
 def log_actuators(st, plant_model, act_model, full):
-    """The applied generalized force for the log (RunState.act[14:20]): the actuators' at the
+    """The applied generalized force for the log (RunState.act's ACT_LOGGED): the actuators' at the
     current state on the full plant, the command itself with ideal actuators on the reduced."""
     act = st.act
     if plant_model == PLANT_FULL:
-        applied_for_log(st.X, act[0:6], act[6:10], act_model == ACT_FINS, full, act[14:20])
+        applied_for_log(st.X, act[ACT_TAU6:ACT_TAU6 + 6], act[ACT_FIN_ANGLES:ACT_FIN_COMMANDS],
+                        act_model == ACT_FINS, full, act[ACT_LOGGED:ACT_LOGGED + 6])
     else:
         log_command(act, st.tau)
 
@@ -452,10 +447,10 @@ def log_actuators(st, plant_model, act_model, full):
 def log_command(act, tau):
     """``log_actuators`` of the reduced plant: the command itself (ideal actuators)."""
     for i in range(6):
-        act[14 + i] = 0.0
-    act[14] = tau[0]
+        act[ACT_LOGGED + i] = 0.0
+    act[ACT_LOGGED] = tau[0]  # X
     for i in range(3):
-        act[17 + i] = tau[1 + i]
+        act[ACT_LOGGED + 3 + i] = tau[1 + i]  # K, M, N
 
 
 @njit_internal
@@ -477,22 +472,22 @@ def control_instant(t, X, vs, link, metrics, table, veh, rng, R_m, s, T, step_cf
     run's plant vehicle (accelerometer); ``s``: the SensorConfig; ``T``: the control
     period. Returns (V2, rho). Inlined into the kernel (``lanes.advance_lanes``)."""
     v_r, omega, accel = onboard_measurements_into(X, vs.tau, s, veh, rng, R_m)
-    have_fix = link[4] > 0.5
+    have_fix = link[L_HAVE_FIX] > 0.5
     if have_fix:
-        link[4] = 0.0
+        link[L_HAVE_FIX] = 0.0
         metrics[M_RECEIVED] += 1
     zero = (0.0, 0.0, 0.0)
     c_ned = (zero, zero, zero)
     if step_cfg.current_mode == CURRENT_KNOWN:
         c_ned = current_derivatives(t, table)
     V2, rho, fresh, rejected, flags, _, _ = control_step(
-        vs, T, have_fix, (link[6], link[7], link[8]), t - link[5], v_r, omega, R_m, accel,
+        vs, T, have_fix, (link[L_E_FIX], link[L_E_FIX + 1], link[L_E_FIX + 2]), t - link[L_T_FIX], v_r, omega, R_m, accel,
         c_ned, step_cfg)
     if fresh:
         metrics[M_USED] += 1
     elif rejected:
         metrics[M_REJECTED] += 1
-        if link[9] > 0.5:
+        if link[L_OUTLIER] > 0.5:
             metrics[M_OUTLIERS_REJECTED] += 1
         else:
             metrics[M_GOOD_REJECTED] += 1
@@ -509,7 +504,7 @@ def ping(t, X, link, metrics, target, s, usbl, ut, rng, times):
     """Interrogate the transponder: a dropout, or a fix now (no latency) or a reply expected
     after the two-way travel time. (``s``: sensors; ``usbl``/``ut``: assumed and true array;
     ``times``: scratch for the receivers' times of arrival.)"""
-    if link[0] > 0.5:  # still waiting for the last reply: the transceiver does not re-ping
+    if link[L_PENDING] > 0.5:  # still waiting for the last reply: the transceiver does not re-ping
         return
     metrics[M_PINGS] += 1
     e = true_position_body_t(X, target)
@@ -520,10 +515,10 @@ def ping(t, X, link, metrics, target, s, usbl, ut, rng, times):
         metrics[M_DROPPED] += 1
         return
     if s.latency:
-        link[0] = 1.0
-        link[1] = t
-        link[2] = t + 2.0 * rho_true / ut.sound_speed
-        link[3] = rho_true
+        link[L_PENDING] = 1.0
+        link[L_T_PING] = t
+        link[L_T_ARRIVAL] = t + 2.0 * rho_true / ut.sound_speed
+        link[L_RHO_PING] = rho_true
     else:
         deliver(t, X, -1.0, link, metrics, target, s, usbl, ut, rng, times)
 
@@ -532,11 +527,12 @@ def ping(t, X, link, metrics, target, s, usbl, ut, rng, times):
 def deliver(t, X, rho_ping, link, metrics, target, s, usbl, ut, rng, times):
     """A reply has arrived: make the fix and keep it for the next control instant."""
     e_fix, outlier = usbl_fix_into(X, rho_ping, target, s, usbl, ut, rng, times)
-    link[0] = 0.0
-    link[4] = 1.0
-    link[5] = t
-    link[6], link[7], link[8] = e_fix[0], e_fix[1], e_fix[2]
-    link[9] = 1.0 if outlier else 0.0
+    link[L_PENDING] = 0.0
+    link[L_HAVE_FIX] = 1.0
+    link[L_T_FIX] = t
+    for i in range(3):
+        link[L_E_FIX + i] = e_fix[i]
+    link[L_OUTLIER] = 1.0 if outlier else 0.0
     if outlier:
         metrics[M_OUTLIERS] += 1
 
@@ -706,9 +702,9 @@ def continuous_kernel(st, cc, log, step_end, full):
             if full is None:
                 log_command(act, tau_held)
             else:
-                act[0] = tau[0]
+                act[ACT_TAU6] = tau[0]
                 for i in range(3):
-                    act[3 + i] = tau[1 + i]
+                    act[ACT_TAU6 + 3 + i] = tau[1 + i]
                 log_actuators(st, PLANT_FULL, act_model, full_arrays)
             write_row(log, row, t, st, target, table, current_mode)
             row += 1

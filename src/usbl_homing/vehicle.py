@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._jit import njit, njit_inline
+from .layouts import N_PLANT  # noqa: F401 (the plant state's length)
 from .geometry import arr, dot, matvec, mv, quat_rate_body, rotmat_entries, rows
 
 # Index ranges into the plant state.
@@ -18,7 +19,6 @@ POS = slice(0, 3)
 QUAT = slice(3, 7)
 VEL = slice(7, 10)
 RATE = slice(10, 13)
-N_PLANT = 13
 
 # The arrays the compiled kernels take (a namedtuple is a numba-friendly record).
 VehicleArrays = namedtuple(
