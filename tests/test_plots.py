@@ -34,7 +34,8 @@ def campaign_source(t_max=700.0):
 @pytest.fixture(scope="module")
 def campaign():
     """16 runs of monte-carlo cut at 700 s: arrived, stopped-short and timeout runs."""
-    res = run_campaign(campaign_source(), 16, seed=3, workers=2, progress=False, sample=8)
+    # seed 0: 1 arrived, 14 stopped short, 1 timeout (the sampled law starting from its first fix)
+    res = run_campaign(campaign_source(), 16, seed=0, workers=2, progress=False, sample=8)
     statuses = {r["status"] for r in res.rows}
     assert {"arrived", "stopped-short", "timeout"} <= statuses  # the mix the tests need
     return res

@@ -17,7 +17,8 @@ from .geometry import (euler_zyx_tuple, matTvec, norm, quat_to_rotmat, quat_to_r
                        rotmat_entries, rotmat_from_euler_zyx_into)
 from .layouts import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS,  # noqa: F401
                       M_OUTLIERS_REJECTED, M_PATH, M_PEAK, M_PINGS, M_RECEIVED, M_REJECTED,
-                      M_SAT, M_SAT_ANY, M_T_REACH, M_USED, N_LINK, N_METRICS)
+                      M_SAT, M_SAT_ANY, M_T_REACH, M_USED, N_LINK, N_METRICS, X_POS,
+                      X_QUAT, X_RATE, X_VEL)
 from .rk4 import rk4_pair
 from .usbl import (estimate_position, measure, position_from_direction_t, times_into,
                    times_product)
@@ -86,9 +87,9 @@ def onboard_measurements_into(X, tau, s, veh, rng, R_m):
     being held); tuples (v_r, ω, accel), nothing allocated but the accelerometer's.
     ``s``: the SensorConfig; ``veh``: the plant's vehicle. Draws in the order DVL, gyro,
     roll, pitch, yaw, accelerometer."""
-    v_r = _noisy3(X, 7, rng, s.dvl_sigma)
-    omega = _noisy3(X, 10, rng, s.gyro_sigma)
-    quat_to_rotmat_into((X[3], X[4], X[5], X[6]), R_m)
+    v_r = _noisy3(X, X_VEL, rng, s.dvl_sigma)
+    omega = _noisy3(X, X_RATE, rng, s.gyro_sigma)
+    quat_to_rotmat_into((X[X_QUAT], X[X_QUAT + 1], X[X_QUAT + 2], X[X_QUAT + 3]), R_m)
     if s.roll_pitch_sigma > 0 or s.yaw_sigma > 0:
         roll, pitch, yaw = euler_zyx_tuple(R_m)
         roll += s.roll_pitch_sigma * rng.standard_normal()
@@ -97,7 +98,7 @@ def onboard_measurements_into(X, tau, s, veh, rng, R_m):
         rotmat_from_euler_zyx_into((roll, pitch, yaw), R_m)
     accel = (0.0, 0.0, 0.0)
     if s.use_accel:
-        a = linear_acceleration(quat_to_rotmat(X[3:7]), X[7:10], X[10:13], tau[0], veh)
+        a = linear_acceleration(quat_to_rotmat(X[X_QUAT:X_QUAT + 4]), X[X_VEL:X_VEL + 3], X[X_RATE:X_RATE + 3], tau[0], veh)
         if s.accel_sigma > 0:
             a = a + normal3(rng, s.accel_sigma)
         accel = (a[0], a[1], a[2])
@@ -114,15 +115,15 @@ def onboard_measurements(X, tau, s, veh, rng):
 
 @njit
 def true_position_body(X, target):
-    R = quat_to_rotmat(X[3:7])
-    return matTvec(R, target - X[0:3])
+    R = quat_to_rotmat(X[X_QUAT:X_QUAT + 4])
+    return matTvec(R, target - X[X_POS:X_POS + 3])
 
 
 @njit
 def true_position_body_t(X, target):
     """The target in the body frame, Rᵀ(target - p), as a tuple (nothing allocated)."""
-    R00, R01, R02, R10, R11, R12, R20, R21, R22 = rotmat_entries(X[3], X[4], X[5], X[6])
-    d0, d1, d2 = target[0] - X[0], target[1] - X[1], target[2] - X[2]
+    R00, R01, R02, R10, R11, R12, R20, R21, R22 = rotmat_entries(X[X_QUAT], X[X_QUAT + 1], X[X_QUAT + 2], X[X_QUAT + 3])
+    d0, d1, d2 = target[0] - X[X_POS], target[1] - X[X_POS + 1], target[2] - X[X_POS + 2]
     return (R00 * d0 + R10 * d1 + R20 * d2, R01 * d0 + R11 * d1 + R21 * d2,
             R02 * d0 + R12 * d1 + R22 * d2)
 

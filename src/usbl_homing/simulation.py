@@ -35,7 +35,7 @@ from .layouts import (ACT_FIN_ANGLES, ACT_FIN_COMMANDS, ACT_LOGGED, ACT_TAU6,  #
                       LOG_EULER, LOG_FINS, LOG_FRESH, LOG_GUARDED, LOG_POS, LOG_RATE, LOG_RHO,
                       LOG_T, LOG_TAU, LOG_TRUE_RANGE, LOG_V2, LOG_VC, LOG_VC_HAT,
                       LOG_VEL_GROUND, LOG_VEL_WATER, LOG_Z, N_COLUMNS, N_STATE, X_LAW, X_POS,
-                      X_RATE, X_VEL, XV_D2, XV_E, XV_VC)
+                      X_QUAT, X_RATE, X_VEL, XV_D2, XV_E, XV_VC)
 from .geometry import euler_zyx_tuple, norm, quat_to_rotmat, quat_to_rotmat_into
 from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED,
                       M_PATH, M_PEAK, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
@@ -183,8 +183,8 @@ def sense_into(X, target, usbl, R, times):
     attitude into R (3x3), the fix by eqs. (3)-(4), (24) (``usbl.fix_from_geometry``:
     ``times``, scratch for the spherical model's times of arrival). Returns (e, d, rho).
     Inlined, with the fix, into its one call in the continuous loop (``evaluate_fields``)."""
-    quat_to_rotmat_into((X[3], X[4], X[5], X[6]), R)
-    e_true = G.mtv(R, (target[0] - X[0], target[1] - X[1], target[2] - X[2]))
+    quat_to_rotmat_into((X[X_QUAT], X[X_QUAT + 1], X[X_QUAT + 2], X[X_QUAT + 3]), R)
+    e_true = G.mtv(R, (target[0] - X[X_POS], target[1] - X[X_POS + 1], target[2] - X[X_POS + 2]))
     return fix_from_geometry(e_true, usbl, times)
 
 
@@ -193,7 +193,7 @@ def sense(X, target, usbl):
     """``sense_into`` with new arrays: (R, e, d, rho, v_r, omega)."""
     R = np.empty((3, 3))
     e, d, rho = sense_into(X, target, usbl, R, np.empty(usbl.receivers.shape[0]))
-    return R, G.arr(e), G.arr(d), rho, X[7:10].copy(), X[10:13].copy()
+    return R, G.arr(e), G.arr(d), rho, X[X_VEL:X_VEL + 3].copy(), X[X_RATE:X_RATE + 3].copy()
 
 
 @njit
@@ -388,7 +388,7 @@ def write_row(log, row, t, st, target, current_table, current_mode):
     """One row of COLUMNS from the run state ``st`` (scalar copies: cheap to compile, no
     temporaries)."""
     X, tau, z, aux = st.X, st.tau, st.z, st.aux
-    R = quat_to_rotmat(X[3:7])
+    R = quat_to_rotmat(X[X_QUAT:X_QUAT + 4])
     vc = current_derivatives(t, current_table)[0]
     vcb = G.mtv(R, vc)
     eul = euler_zyx_tuple(R)
@@ -414,7 +414,7 @@ def write_row(log, row, t, st, target, current_table, current_mode):
         vch = G.mv(R, (aux[A_VC_USED], aux[A_VC_USED + 1], aux[A_VC_USED + 2]))
         for i in range(3):
             out[LOG_VC_HAT + i] = vch[i]
-    dx, dy, dz = target[0] - X[0], target[1] - X[1], target[2] - X[2]
+    dx, dy, dz = target[0] - X[X_POS], target[1] - X[X_POS + 1], target[2] - X[X_POS + 2]
     if current_mode == CURRENT_OBSERVER:
         e_true = G.mtv(R, (dx, dy, dz))
         etil = G.mv(R, (e_true[0] - X[XV_E], e_true[1] - X[XV_E + 1], e_true[2] - X[XV_E + 2]))
@@ -572,9 +572,9 @@ def termination(step, t, X, V2, stop_confirmations, n_steps, counters, metrics):
 @njit_internal
 def account(X, p_old, tau, dt, metrics):
     """Path length, control effort and peak inputs over one plant step."""
-    dx = X[0] - p_old[0]
-    dy = X[1] - p_old[1]
-    dz = X[2] - p_old[2]
+    dx = X[X_POS] - p_old[0]
+    dy = X[X_POS + 1] - p_old[1]
+    dz = X[X_POS + 2] - p_old[2]
     metrics[M_PATH] += np.sqrt(dx * dx + dy * dy + dz * dz)
     for i in range(4):
         metrics[M_EFFORT + i] += tau[i] * tau[i] * dt
@@ -711,7 +711,7 @@ def continuous_kernel(st, cc, log, step_end, full):
         if done:
             counters[C_STATUS] = status
             break
-        p_old[0], p_old[1], p_old[2] = X[0], X[1], X[2]
+        p_old[0], p_old[1], p_old[2] = X[X_POS], X[X_POS + 1], X[X_POS + 2]
         rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate_rate,
                         k_obs, gains, veh_law, plant_params, full_arrays, w)
         account(X, p_old, tau_held, dt, metrics)
