@@ -228,9 +228,11 @@ def kinematics_at(xs, xo, vc, vo, out, oo, st):
     out[oo] = R00 * u + R01 * v + R02 * w + vc[vo]
     out[oo + st] = R10 * u + R11 * v + R12 * w + vc[vo + st]
     out[oo + 2 * st] = R20 * u + R21 * v + R22 * w + vc[vo + 2 * st]
-    dq = quat_rate_body(qw, qx, qy, qz, p, q, r)
-    for i in range(4):
-        out[oo + (3 + i) * st] = dq[i]
+    dq0, dq1, dq2, dq3 = quat_rate_body(qw, qx, qy, qz, p, q, r)  # unpacked: the lane loop
+    out[oo + 3 * st] = dq0  # stays SIMD (a tuple indexed in a loop does not)
+    out[oo + 4 * st] = dq1
+    out[oo + 5 * st] = dq2
+    out[oo + 6 * st] = dq3
     return R20, R21, R22
 
 
