@@ -14,16 +14,19 @@ import numpy as np
 from gymnasium import spaces
 
 from .controller import HomingController, Measurement
-from .rotations import rotmat_to_quat
-from .runner import draw_random, initial_state, loop_config, plant_vehicle
 from .checks import check_steps
+from .control_step import stop_count
+from .geometry import rotmat_to_quat
+from .layouts import L_E_FIX, L_HAVE_FIX, L_PENDING, L_RHO_PING, L_T_ARRIVAL, L_T_FIX
+from .runner import STATUSES, draw_random, initial_state, loop_config, plant_vehicle, verdict
 from .scenario import FIELD, Scenario, ScenarioError, check_control_period, load_scenario
 from .sensors import M_RECEIVED, N_LINK, N_METRICS, onboard_measurements
-from .simulation import current_derivatives, current_step_mean, deliver, ping, rk4_plant_inplace
+from .simulation import (BELIEVED_INSIDE, NOT_FINITE, TIME_OUT, current_derivatives,
+                         current_step_mean, deliver, ping, rk4_plant_inplace)
 from .vehicle import N_PLANT
 
 ENV_ID = "usbl-homing/Homing-v0"
-STATUSES = ("arrived", "stopped-short", "diverged", "timeout")
+STATUSES = tuple(st for st in STATUSES if st != "interrupted")  # runner's, as an episode ends
 
 
 # The fix's default bound: the farthest a legal start is from a legal target (both in the
@@ -197,8 +200,8 @@ class HomingEnv(gymnasium.Env):
         t = self.step_index * self.cfg.dt
         c, link = self.cfg, self.link
         times = np.empty(c.usbl_true.receivers.shape[0])  # scratch: times of arrival
-        if link[0] > 0.5 and t >= link[2]:
-            deliver(t, self.x, link[3], link, self.metrics, c.target, c.sensors, c.usbl,
+        if link[L_PENDING] > 0.5 and t >= link[L_T_ARRIVAL]:
+            deliver(t, self.x, link[L_RHO_PING], link, self.metrics, c.target, c.sensors, c.usbl,
                     c.usbl_true, self.rng, times)
         if self.step_index % self.ping_steps == 0:
             ping(t, self.x, link, self.metrics, c.target, c.sensors, c.usbl, c.usbl_true,
@@ -211,10 +214,11 @@ class HomingEnv(gymnasium.Env):
         noisy_attitude = s.roll_pitch_sigma > 0 or s.yaw_sigma > 0
         q = rotmat_to_quat(R_m) if noisy_attitude else self.x[3:7].copy()
         fix, fresh, age = np.zeros(3), 0, 0.0
-        if self.link[4] > 0.5:  # a fix arrived since the last instant
-            self.link[4] = 0.0
+        if self.link[L_HAVE_FIX] > 0.5:  # a fix arrived since the last instant
+            self.link[L_HAVE_FIX] = 0.0
             self.metrics[M_RECEIVED] += 1
-            fix, fresh, age = self.link[6:9].copy(), 1, t - self.link[5]
+            fix = self.link[L_E_FIX:L_E_FIX + 3].copy()
+            fresh, age = 1, t - self.link[L_T_FIX]
         obs = {"usbl_fix_m": fix, "usbl_fix_fresh": fresh,
                "usbl_fix_age_s": np.array([age]), "velocity_water_mps": v_r,
                "angular_velocity_radps": omega, "attitude_quat": q}
@@ -259,7 +263,7 @@ class HomingEnv(gymnasium.Env):
         reward = -w_effort * float(a @ a) * self.period
         terminated = False
         if not finite or not self.observation_space.contains(obs):
-            self.status, terminated = "diverged", True
+            self.status, terminated = verdict(NOT_FINITE, np.nan, c.stop_radius), True
             reward -= w_arrival
             sp = self.observation_space.spaces  # the last observation, held in its bounds
             obs = {k: (np.clip(v, sp[k].low, sp[k].high) if isinstance(sp[k], spaces.Box)
@@ -267,16 +271,17 @@ class HomingEnv(gymnasium.Env):
         else:
             reward += w_progress * (self.range_true - rng_new)
             self.range_true = rng_new
-            if obs["usbl_fix_fresh"]:  # stop_confirmations consecutive fixes inside
-                inside = np.linalg.norm(obs["usbl_fix_m"]) < c.stop_radius
-                self.inside = self.inside + 1 if inside else 0
+            # the vehicle's stop rule (control_step.stop_count): consecutive fresh fixes inside
+            self.inside = int(stop_count(self.inside, bool(obs["usbl_fix_fresh"]),
+                                         float(np.linalg.norm(obs["usbl_fix_m"])),
+                                         c.stop_radius))
             if self.inside >= c.stop_confirmations:
                 terminated = True
-                self.status = "arrived" if rng_new <= c.stop_radius else "stopped-short"
+                self.status = verdict(BELIEVED_INSIDE, rng_new, c.stop_radius)
                 reward += w_arrival if self.status == "arrived" else -w_arrival
         truncated = not terminated and self.step_index >= c.n_steps
         if truncated:
-            self.status = "timeout"
+            self.status = verdict(TIME_OUT, rng_new, c.stop_radius)
         return obs, float(reward), terminated, truncated, self._info()
 
 

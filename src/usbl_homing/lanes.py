@@ -7,7 +7,7 @@ LoopConfig. Per plant step:
 
 1. lanes with something to do at this step (a reply arriving, a ping, a control instant, a
    log row, the end) run it one by one: the same code as on a vehicle
-   (``simulation.control_instant``, ``ping``, ``deliver``, ``termination``, ``write_row``);
+   (``simulation.control_instant``: ``control_step.control_step``, ``ping``, ``deliver``, ``termination``, ``write_row``);
 2. the reduced plant of every lane still running takes one RK4 step in a structure-of-arrays
    block (``rk4_lanes``): row r of lane j at ``S[r * LANES + j]``. LANES is a compile-time
    constant, so the loop over lanes compiles to SIMD (4 doubles a vector on AVX2); the full
@@ -23,11 +23,14 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import borrowed, njit, njit_simd, quotient
+from ._jit import borrowed, njit, njit_simd
+from .geometry import renormalize_quat_at
 from .plant_full import ACT_FINS, N_SCRATCH, PLANT_FULL, allocate, move_fins, rk4_full_inplace
 from .sensors import M_EFFORT, M_PATH, M_PEAK
-from .simulation import (A_PATH, A_RHO, A_V2, C_STATUS, C_STEP, TIME_OUT,
-                         RunState, control_instant, current_into, current_step_mean, deliver,
+from .control_step import StepConfig, VehicleState
+from .layouts import (ACT_FIN_ANGLES, ACT_FIN_COMMANDS, ACT_LOGGED, ACT_TAU6, L_PENDING,
+                      L_RHO_PING, L_T_ARRIVAL, N_STATE, X_LAW, X_VEL)
+from .simulation import (A_PATH, C_STATUS, C_STEP, TIME_OUT, RunState, control_instant, current_into, current_step_mean, deliver,
                          keep_alive, log_actuators, ping, termination, write_row)
 from .vehicle import N_PARAMS, N_PLANT, plant_rates_at
 
@@ -99,7 +102,9 @@ def rk4_lanes(S, k, n, dt):
     """One RK4 step of the reduced plant (vehicle.plant_rates_at, eqs. 1-2) for the lanes in
     slots [0, n) of block S, with each lane's command and current held: the arithmetic of
     ``simulation.rk4_plant_inplace``, lane-wise. Rates go to ``k``; every loop over lanes
-    reads S and writes one array, so it compiles to SIMD."""
+    reads S and writes one array, so it compiles to SIMD. Not ``rk4.rk4_inplace``: that
+    scaffold calls its rate function once per state, and the lane loop must be the
+    innermost loop of every stage for the block to vectorise."""
     L = LANES
     for i in range(N_PLANT):
         for j in range(n):
@@ -119,12 +124,7 @@ def rk4_lanes(S, k, n, dt):
         for j in range(n):
             S[(R_X + i) * L + j] += dt / 6.0 * S[(R_ACC + i) * L + j]
     for j in range(n):
-        qn = np.sqrt(S[(R_X + 3) * L + j] * S[(R_X + 3) * L + j]
-                     + S[(R_X + 4) * L + j] * S[(R_X + 4) * L + j]
-                     + S[(R_X + 5) * L + j] * S[(R_X + 5) * L + j]
-                     + S[(R_X + 6) * L + j] * S[(R_X + 6) * L + j])
-        for i in range(3, 7):
-            S[(R_X + i) * L + j] = quotient(S[(R_X + i) * L + j], qn)
+        renormalize_quat_at(S, (R_X + 3) * L + j, L)
 
 
 @njit_simd
@@ -190,7 +190,11 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
     T = control_steps * dt
     current_mode, estimate_rate, law = cfg.current_mode, cfg.estimate_rate, cfg.law
     gains, veh_law, baseline, k_obs = recs.gains[0], recs.veh_law[0], cfg.baseline, cfg.k_obs
-    sound_speed = usbl.sound_speed
+    step_cfg = StepConfig(
+        current_mode=current_mode, estimate_rate=estimate_rate, law=law, k_obs=k_obs,
+        gains=gains, veh_law=veh_law, baseline=baseline, sensors=sensors,
+        sound_speed=usbl.sound_speed, vc0=cfg.vc0, free_mode=cfg.free_mode, d20=cfg.d20,
+        stop_radius=stop_radius)
     plant_model, act_model, full_arrays, act_arrays = (cfg.plant_model, cfg.act.model, cfg.full,
                                                        cfg.act)
     # the kernel's scratch, used through views that own no reference (``owned`` is kept
@@ -219,7 +223,7 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
         while j >= 0:  # downwards: a lane that ends takes the last slot's lane (already done)
             lane = slot_lane[j]
             log_now = step == next_log[lane]
-            if not (common or log_now or (blink[lane, 0] > 0.5 and t >= blink[lane, 2])):
+            if not (common or log_now or (blink[lane, L_PENDING] > 0.5 and t >= blink[lane, L_T_ARRIVAL])):
                 j -= 1
                 continue
             link = blink[lane]
@@ -231,26 +235,23 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
             table = tables[lane, :table_rows[lane]]
             done = False
             status = TIME_OUT
-            if link[0] > 0.5 and t >= link[2]:
-                deliver(t, X, link[3], link, metrics, target, sensors, usbl, usbl_true, rng,
+            if link[L_PENDING] > 0.5 and t >= link[L_T_ARRIVAL]:
+                deliver(t, X, link[L_RHO_PING], link, metrics, target, sensors, usbl, usbl_true, rng,
                         times)
             if step % ping_steps == 0:
                 ping(t, X, link, metrics, target, sensors, usbl, usbl_true, rng, times)
             if at_control:
-                V2, rho = control_instant(
-                    t, X, bq_ref[lane], tau, link, metrics, aux, table,
-                    vehs[lane], rng, blaw[lane], bz[lane], R_m,
-                    sensors, T, current_mode, estimate_rate, law, gains, veh_law, baseline,
-                    k_obs, sound_speed)
+                vs = VehicleState(x=X[X_LAW:N_STATE], q_ref=bq_ref[lane], tau=tau, z=bz[lane],
+                                  aux=aux, counters=bcounters[lane], law_state=blaw[lane])
+                V2, rho = control_instant(t, X, vs, link, metrics, table, vehs[lane], rng,
+                                          R_m, sensors, T, step_cfg)
                 if full:
                     act = bact[lane]
-                    allocate(tau, X[7], act_arrays, act[0:6], act[10:14])
-                aux[A_V2] = V2
-                aux[A_RHO] = rho
+                    allocate(tau, X[X_VEL], act_arrays, act[ACT_TAU6:ACT_TAU6 + 6],
+                             act[ACT_FIN_COMMANDS:ACT_LOGGED])
                 # the state only matters to the law at its instants: check it there
-                done, status = termination(step, t, X, rho, V2, stop_radius,
-                                           stop_confirmations, n_steps, bcounters[lane],
-                                           metrics)
+                done, status = termination(step, t, X, V2, stop_confirmations, n_steps,
+                                           bcounters[lane], metrics)
                 for i in range(4):
                     S[(R_TAU + i) * L + j] = tau[i]
                     a = abs(tau[i])
@@ -301,10 +302,12 @@ def advance_lanes(b, cfg, recs, vehs, rngs, log, step_end):
                     x[i] = S[(R_X + i) * L + j]
                 for i in range(3):
                     vc[i] = S[(R_VC + i) * L + j]
-                rk4_full_inplace(x, act[0:6], act[6:10], fins_on, dt, full_arrays, vc, work,
+                rk4_full_inplace(x, act[ACT_TAU6:ACT_TAU6 + 6],
+                                 act[ACT_FIN_ANGLES:ACT_FIN_COMMANDS], fins_on, dt, full_arrays, vc, work,
                                  scratch)
                 if fins_on:
-                    move_fins(act[6:10], act[10:14], dt, act_arrays)
+                    move_fins(act[ACT_FIN_ANGLES:ACT_FIN_COMMANDS],
+                              act[ACT_FIN_COMMANDS:ACT_LOGGED], dt, act_arrays)
                 for i in range(N_PLANT):
                     S[(R_X + i) * L + j] = x[i]
         else:

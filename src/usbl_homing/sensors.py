@@ -11,10 +11,15 @@ from collections import namedtuple
 
 import numpy as np
 
-from . import vec3 as V
+from . import geometry as G
 from ._jit import njit, quotient
-from .rotations import (euler_zyx_tuple, matTvec, norm3, quat_to_rotmat, quat_to_rotmat_into,
-                        rotmat_entries, rotmat_from_euler_zyx_into)
+from .geometry import (euler_zyx_tuple, matTvec, norm, quat_to_rotmat, quat_to_rotmat_into,
+                       rotmat_entries, rotmat_from_euler_zyx_into)
+from .layouts import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS,  # noqa: F401
+                      M_OUTLIERS_REJECTED, M_PATH, M_PEAK, M_PINGS, M_RECEIVED, M_REJECTED,
+                      M_SAT, M_SAT_ANY, M_T_REACH, M_USED, N_LINK, N_METRICS, X_POS,
+                      X_QUAT, X_RATE, X_VEL)
+from .rk4 import rk4_pair
 from .usbl import (estimate_position, measure, position_from_direction_t, times_into,
                    times_product)
 from .vehicle import linear_acceleration
@@ -30,15 +35,7 @@ SensorConfig = namedtuple("SensorConfig", [
     "saturate", "max_tau",
 ])
 
-# Indices into the metrics array returned by the run.
-M_PATH, M_EFFORT, M_PEAK, M_SAT, M_SAT_ANY = 0, 1, 5, 9, 13
-M_PINGS, M_DROPPED, M_RECEIVED, M_USED, M_REJECTED = 14, 15, 16, 17, 18
-M_OUTLIERS, M_OUTLIERS_REJECTED, M_GOOD_REJECTED, M_T_REACH = 19, 20, 21, 22
-N_METRICS = 23
-
-# Link state: [pending, t_ping, t_arrival, rho_ping, have_fix, t_fix, e_fix (3), outlier,
-# consecutive rejections]
-N_LINK = 11
+# The metrics and link layouts (M_*, N_METRICS, N_LINK): layouts.py.
 
 
 def no_sensor_noise(max_tau=None):
@@ -86,9 +83,9 @@ def onboard_measurements_into(X, tau, s, veh, rng, R_m):
     being held); tuples (v_r, ω, accel), nothing allocated but the accelerometer's.
     ``s``: the SensorConfig; ``veh``: the plant's vehicle. Draws in the order DVL, gyro,
     roll, pitch, yaw, accelerometer."""
-    v_r = _noisy3(X, 7, rng, s.dvl_sigma)
-    omega = _noisy3(X, 10, rng, s.gyro_sigma)
-    quat_to_rotmat_into((X[3], X[4], X[5], X[6]), R_m)
+    v_r = _noisy3(X, X_VEL, rng, s.dvl_sigma)
+    omega = _noisy3(X, X_RATE, rng, s.gyro_sigma)
+    quat_to_rotmat_into((X[X_QUAT], X[X_QUAT + 1], X[X_QUAT + 2], X[X_QUAT + 3]), R_m)
     if s.roll_pitch_sigma > 0 or s.yaw_sigma > 0:
         roll, pitch, yaw = euler_zyx_tuple(R_m)
         roll += s.roll_pitch_sigma * rng.standard_normal()
@@ -97,7 +94,7 @@ def onboard_measurements_into(X, tau, s, veh, rng, R_m):
         rotmat_from_euler_zyx_into((roll, pitch, yaw), R_m)
     accel = (0.0, 0.0, 0.0)
     if s.use_accel:
-        a = linear_acceleration(quat_to_rotmat(X[3:7]), X[7:10], X[10:13], tau[0], veh)
+        a = linear_acceleration(quat_to_rotmat(X[X_QUAT:X_QUAT + 4]), X[X_VEL:X_VEL + 3], X[X_RATE:X_RATE + 3], tau[0], veh)
         if s.accel_sigma > 0:
             a = a + normal3(rng, s.accel_sigma)
         accel = (a[0], a[1], a[2])
@@ -109,20 +106,20 @@ def onboard_measurements(X, tau, s, veh, rng):
     """``onboard_measurements_into`` as new arrays: (v_r, ω, R_m, accel)."""
     R_m = np.empty((3, 3))
     v_r, omega, accel = onboard_measurements_into(X, tau, s, veh, rng, R_m)
-    return V.arr(v_r), V.arr(omega), R_m, V.arr(accel)
+    return G.arr(v_r), G.arr(omega), R_m, G.arr(accel)
 
 
 @njit
 def true_position_body(X, target):
-    R = quat_to_rotmat(X[3:7])
-    return matTvec(R, target - X[0:3])
+    R = quat_to_rotmat(X[X_QUAT:X_QUAT + 4])
+    return matTvec(R, target - X[X_POS:X_POS + 3])
 
 
 @njit
 def true_position_body_t(X, target):
     """The target in the body frame, Rᵀ(target - p), as a tuple (nothing allocated)."""
-    R00, R01, R02, R10, R11, R12, R20, R21, R22 = rotmat_entries(X[3], X[4], X[5], X[6])
-    d0, d1, d2 = target[0] - X[0], target[1] - X[1], target[2] - X[2]
+    R00, R01, R02, R10, R11, R12, R20, R21, R22 = rotmat_entries(X[X_QUAT], X[X_QUAT + 1], X[X_QUAT + 2], X[X_QUAT + 3])
+    d0, d1, d2 = target[0] - X[X_POS], target[1] - X[X_POS + 1], target[2] - X[X_POS + 2]
     return (R00 * d0 + R10 * d1 + R20 * d2, R01 * d0 + R11 * d1 + R21 * d2,
             R02 * d0 + R12 * d1 + R22 * d2)
 
@@ -137,7 +134,7 @@ def usbl_fix_into(X, rho_ping, target, s, usbl, ut, rng, t):
     e_true = true_position_body_t(X, target)
     m = ut.mount
     e_a = (e_true[0] - m[0], e_true[1] - m[1], e_true[2] - m[2])
-    rho_a = norm3(e_a) if rho_ping < 0.0 else rho_ping
+    rho_a = norm(e_a) if rho_ping < 0.0 else rho_ping
     if s.noisy:
         times_into(e_a, ut, t)
         if s.toa_sigma > 0:
@@ -149,13 +146,13 @@ def usbl_fix_into(X, rho_ping, target, s, usbl, ut, rng, t):
         rho_meas = usbl.sound_speed * travel
         e = position_from_direction_t(times_product(usbl.GB, t), rho_meas, usbl.mount)[0]
     else:
-        delta, _ = measure(V.arr(e_true), ut)
+        delta, _ = measure(G.arr(e_true), ut)
         rho_meas = rho_a * (usbl.sound_speed / ut.sound_speed)
-        e = V.tup(estimate_position(delta, rho_meas, usbl)[0])
+        e = G.tup(estimate_position(delta, rho_meas, usbl)[0])
     outlier = False
     if s.p_outlier > 0 and rng.random() < s.p_outlier:
         u = (rng.standard_normal(), rng.standard_normal(), rng.standard_normal())
-        n = norm3(u)
+        n = norm(u)
         e = (e[0] + s.outlier_m * u[0] / n, e[1] + s.outlier_m * u[1] / n,
              e[2] + s.outlier_m * u[2] / n)
         outlier = True
@@ -167,7 +164,7 @@ def usbl_fix(X, rho_ping, target, s, usbl, ut, rng):
     """``usbl_fix_into`` with new arrays: (e, is_outlier)."""
     e, outlier = usbl_fix_into(X, rho_ping, target, s, usbl, ut, rng,
                                np.empty(ut.receivers.shape[0]))
-    return V.arr(e), outlier
+    return G.arr(e), outlier
 
 
 @njit
@@ -179,12 +176,12 @@ def gate_accepts(e_fix, e_pred, s, sound_speed):
     (V_S σ_range)² d dᵀ (common mode). ``s``: the SensorConfig; ``sound_speed``: assumed.
     Vectors as arrays or tuples; 3x3 matrices as tuples of rows, nothing allocated."""
     nu = (e_fix[0] - e_pred[0], e_fix[1] - e_pred[1], e_fix[2] - e_pred[2])
-    rho = norm3(e_pred)
+    rho = norm(e_pred)
     d = (quotient(e_pred[0], rho), quotient(e_pred[1], rho), quotient(e_pred[2], rho))
     P = ((1.0 - d[0] * d[0], 0.0 - d[0] * d[1], 0.0 - d[0] * d[2]),
          (0.0 - d[1] * d[0], 1.0 - d[1] * d[1], 0.0 - d[1] * d[2]),
          (0.0 - d[2] * d[0], 0.0 - d[2] * d[1], 1.0 - d[2] * d[2]))
-    PCP = V.mm(V.mm(P, V.rows(s.dir_cov)), P)
+    PCP = G.mm(G.mm(P, G.rows(s.dir_cov)), P)
     sr = sound_speed * s.range_time_sigma
     f = s.gate_floor_m * s.gate_floor_m
     S = ((_covariance_entry(rho, PCP, sr, d, 0, 0) + f, _covariance_entry(rho, PCP, sr, d, 0, 1),
@@ -193,7 +190,7 @@ def gate_accepts(e_fix, e_pred, s, sound_speed):
           _covariance_entry(rho, PCP, sr, d, 1, 2)),
          (_covariance_entry(rho, PCP, sr, d, 2, 0), _covariance_entry(rho, PCP, sr, d, 2, 1),
           _covariance_entry(rho, PCP, sr, d, 2, 2) + f))
-    q = V.dot(nu, V.solve(S, nu))
+    q = G.dot(nu, G.solve(S, nu))
     return q <= s.gate_sigmas * s.gate_sigmas
 
 
@@ -226,8 +223,10 @@ def saturate_inplace(tau, s):
 
 
 @njit
-def _dead_reckoning_rate(e, v_c, v_r, omega):
-    return (V.sub(V.neg(V.add(v_r, v_c)), V.cross(omega, e)), V.neg(V.cross(omega, v_c)))
+def _dead_reckoning_rate(e, v_c, stage, args):
+    """(ė, v̇_c) of the dead reckoning (``predict_step_t``); args = (v_r, ω), held."""
+    v_r, omega = args
+    return (G.sub(G.neg(G.add(v_r, v_c)), G.cross(omega, e)), G.neg(G.cross(omega, v_c)))
 
 
 @njit
@@ -235,18 +234,13 @@ def predict_step_t(a, b, v_r, omega, dt):
     """Dead reckoning of the target position between fixes: ė = -v_r - v_c - S(ω)e, with the
     current the law uses, constant in NED (v̇_c = -S(ω)v_c); RK4 with v_r, ω held, from
     e = a, v_c = b (tuples). Returns (ê, v_c) after ``dt`` as tuples."""
-    h = 0.5 * dt
-    ka1, kb1 = _dead_reckoning_rate(a, b, v_r, omega)
-    ka2, kb2 = _dead_reckoning_rate(V.axpy(h, ka1, a), V.axpy(h, kb1, b), v_r, omega)
-    ka3, kb3 = _dead_reckoning_rate(V.axpy(h, ka2, a), V.axpy(h, kb2, b), v_r, omega)
-    ka4, kb4 = _dead_reckoning_rate(V.axpy(dt, ka3, a), V.axpy(dt, kb3, b), v_r, omega)
-    return V.rk4_combine(a, b, ka1, kb1, ka2, kb2, ka3, kb3, ka4, kb4, dt)
+    return rk4_pair(_dead_reckoning_rate, a, b, dt, (v_r, omega))
 
 
 @njit
 def predict_step(xo, v_r, omega, v_c, dt):
     """``predict_step_t`` on arrays: [ê, v_c] after ``dt`` as a new array."""
-    a, b = predict_step_t((xo[0], xo[1], xo[2]), V.tup(v_c), V.tup(v_r), V.tup(omega), dt)
+    a, b = predict_step_t((xo[0], xo[1], xo[2]), G.tup(v_c), G.tup(v_r), G.tup(omega), dt)
     out = np.empty(6)
     for i in range(3):
         out[i] = a[i]

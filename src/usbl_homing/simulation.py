@@ -18,39 +18,37 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import borrowed, njit, njit_inline, njit_internal, quotient, record
-from . import vec3 as V
-from .baselines import LAW_BATISTA, N_BASELINE_STATE, baseline_step
-from .homing import _guard_current, law_arrays, law_core
-from .observer import observer_rate, observer_step_t
-from .rotations import (euler_zyx_tuple, norm3, quat_to_rotmat,
-                        quat_to_rotmat_into, rotate_tuple)
+from ._jit import borrowed, njit, njit_inline, njit_internal, record_of
+from . import geometry as G
+from .baselines import N_BASELINE_STATE
+from .control_step import (A_E, A_FRESH, A_GUARDED, A_PATH, A_RHO, A_V2,  # noqa: F401
+                           A_VC_USED, C_INSIDE, C_STATUS, C_STEP, CURRENT_KNOWN,
+                           CURRENT_MODES, CURRENT_NONE, CURRENT_OBSERVER, ESTIMATE_RATES,
+                           N_AUX, N_COUNTERS, RATE_CERTAINTY_EQUIVALENCE, RATE_OBSERVER,
+                           VehicleState, continuous_rates, control_step, keep_belief,
+                           stop_count, told_current)
+from .homing import law_arrays
+from .rk4 import rk4_inplace
+from .layouts import (ACT_FIN_ANGLES, ACT_FIN_COMMANDS, ACT_LOGGED, ACT_TAU6,  # noqa: F401
+                      COL, COLUMNS, L_E_FIX, L_HAVE_FIX, L_OUTLIER, L_PENDING, L_RHO_PING,
+                      L_T_ARRIVAL, L_T_FIX, L_T_PING, LOG_APPLIED, LOG_E, LOG_ETIL,
+                      LOG_EULER, LOG_FINS, LOG_FRESH, LOG_GUARDED, LOG_POS, LOG_RATE, LOG_RHO,
+                      LOG_T, LOG_TAU, LOG_TRUE_RANGE, LOG_V2, LOG_VC, LOG_VC_HAT,
+                      LOG_VEL_GROUND, LOG_VEL_WATER, LOG_Z, N_COLUMNS, N_STATE, X_LAW, X_POS,
+                      X_QUAT, X_RATE, X_VEL, XV_D2, XV_E, XV_VC)
+from .geometry import euler_zyx_tuple, norm, quat_to_rotmat, quat_to_rotmat_into
 from .sensors import (M_DROPPED, M_EFFORT, M_GOOD_REJECTED, M_OUTLIERS, M_OUTLIERS_REJECTED,
                       M_PATH, M_PEAK, M_PINGS, M_RECEIVED, M_REJECTED, M_SAT, M_SAT_ANY,
-                      M_T_REACH, M_USED, N_LINK, N_METRICS, gate_accepts,
-                      onboard_measurements_into, predict_step_t, saturate_inplace,
+                      M_T_REACH, M_USED, N_LINK, N_METRICS, onboard_measurements_into,
                       true_position_body_t, usbl_fix_into)
 from .usbl import fix_from_geometry
-from .vehicle import N_PLANT, VehicleArrays, plant_rates
+from .vehicle import N_PLANT, VEHICLE_FIELDS, plant_rates  # noqa: F401 (re-exported)
 from .plant_full import (ACT_FINS, LOG_COLUMNS, N_ACT, N_FINS, N_SCRATCH, PLANT_FULL,
                          applied_for_log, full_rates)
 
 CONTINUOUS = 0
 SAMPLED = 1
 MODES = {"continuous": CONTINUOUS, "sampled": SAMPLED}
-
-# What the law is told of the current.
-CURRENT_NONE = 0  # the law assumes none (Section IV)
-CURRENT_KNOWN = 1  # the true current (Section V-A)
-CURRENT_OBSERVER = 2  # the observer's estimate (Sections V-B, V-C)
-CURRENT_MODES = {"none": CURRENT_NONE, "known": CURRENT_KNOWN, "observer": CURRENT_OBSERVER}
-
-# The rate of v̂_c fed to the law with the observer (eq. 27): the estimate treated as a current
-# constant in NED (certainty equivalence, v̂̇_c = -S(ω)v̂_c), or the whole rate of (25).
-RATE_CERTAINTY_EQUIVALENCE = 0
-RATE_OBSERVER = 1
-ESTIMATE_RATES = {"certainty-equivalence": RATE_CERTAINTY_EQUIVALENCE,
-                  "observer": RATE_OBSERVER}
 
 # How the kernel ended a run (what the vehicle can know); the verdict on the truth is
 # made from these and the true final range in ``runner.Trajectory``.
@@ -59,30 +57,13 @@ TIME_OUT = 0  # t_max elapsed
 BELIEVED_INSIDE = 1  # the measured or predicted range fell inside the stop radius
 NOT_FINITE = 2  # the state became non-finite
 
-# Per-run scalars kept between slices of a run (``RunState.aux``).
-A_V2, A_RHO, A_PATH, A_E, A_FRESH, A_GUARDED, A_VC_USED = 0, 1, 2, 3, 6, 7, 8
-N_AUX = 11
-# Counters (``RunState.counters``, int64): plant steps taken, status, consecutive control
-# instants with the belief inside the stop radius.
-C_STEP, C_STATUS, C_INSIDE = 0, 1, 2
-
-# Closed-loop state: plant (13), d2 (3), observer ê (3), v̂_c (3).
-N_STATE = N_PLANT + 9
-D2 = slice(13, 16)
-OBS = slice(16, 22)
-
-COLUMNS = (
-    "t", "x", "y", "z", "qw", "qx", "qy", "qz", "roll", "pitch", "yaw",
-    "u", "v", "w", "ur", "vr", "wr", "p", "q", "r",
-    "tau_u", "tau_p", "tau_q", "tau_r", "rho",
-    "z1", "z2", "z3_x", "z3_y", "z3_z", "z4_x", "z4_y", "z4_z", "V2",
-    "vc_n", "vc_e", "vc_d", "vc_hat_n", "vc_hat_e", "vc_hat_d",
-    "etil_n", "etil_e", "etil_d",
-    "e_x", "e_y", "e_z", "fix_fresh", "guarded", "true_range",
-) + LOG_COLUMNS  # plant_full: applied forces/torques (tau_applied_*) and fin angles (fin_*)
-N_COLUMNS = len(COLUMNS)
-COL = {name: k for k, name in enumerate(COLUMNS)}
-LOG0 = COL[LOG_COLUMNS[0]]  # first plant_full column (a constant for the kernels)
+# Per-run scalars kept between slices (``RunState.aux``: the vehicle's belief, laid out by
+# control_step's A_* offsets, with the path length in A_PATH) and counters
+# (``RunState.counters``, int64: control_step's C_* offsets, plant steps and status included).
+# Closed-loop state X: plant (13), then the vehicle's law state d2 (3), ê (3), v̂_c (3); the
+# log's columns (COLUMNS, COL): layouts.py.
+D2 = slice(XV_D2, XV_D2 + 3)
+OBS = slice(XV_E, XV_VC + 3)
 
 RunState = namedtuple("RunState", [
     "X",  # closed-loop state (N_STATE)
@@ -92,7 +73,7 @@ RunState = namedtuple("RunState", [
     "tau",  # the command being held (4)
     "z",  # error variables at the last evaluation (8)
     "aux",  # N_AUX scalars: V2, rho, path, e used (3), fresh, guarded, current used (3)
-    "counters",  # int64: step, status, instants inside
+    "counters",  # int64 (N_COUNTERS): step, status, the stop rule's count, gate, started
     "act",  # plant_full.N_ACT: applied τ (6), fin angles, fin commands, logged applied τ (6)
     "law_state",  # a baseline law's state (baselines.N_BASELINE_STATE)
 ])
@@ -102,6 +83,7 @@ LoopConfig = namedtuple("LoopConfig", [
     "veh_law", "usbl", "usbl_true", "sensors", "mode", "dt", "control_steps", "n_steps",
     "stop_radius", "log_every", "stop_confirmations", "plant_model", "full", "act",
     "law", "baseline",  # law: baselines.LAWS; baseline: baselines.BaselineGains
+    "vc0", "free_mode", "d20",  # v̂_c(0) (3); d20: control_step.FREE_*, the given one (3)
 ])  # plant_model: plant_full.PLANT_*; full, act: plant_full.FullArrays, ActuatorArrays
 
 
@@ -222,7 +204,7 @@ def current_derivatives(t, table):
 def current_at(t, table):
     """``current_derivatives`` as arrays: (v_c, v̇_c, v̈_c) in NED at time t."""
     c, c_dot, c_ddot = current_derivatives(t, table)
-    return V.arr(c), V.arr(c_dot), V.arr(c_ddot)
+    return G.arr(c), G.arr(c_dot), G.arr(c_ddot)
 
 
 @njit_inline
@@ -231,8 +213,8 @@ def sense_into(X, target, usbl, R, times):
     attitude into R (3x3), the fix by eqs. (3)-(4), (24) (``usbl.fix_from_geometry``:
     ``times``, scratch for the spherical model's times of arrival). Returns (e, d, rho).
     Inlined, with the fix, into its one call in the continuous loop (``evaluate_fields``)."""
-    quat_to_rotmat_into((X[3], X[4], X[5], X[6]), R)
-    e_true = V.mtv(R, (target[0] - X[0], target[1] - X[1], target[2] - X[2]))
+    quat_to_rotmat_into((X[X_QUAT], X[X_QUAT + 1], X[X_QUAT + 2], X[X_QUAT + 3]), R)
+    e_true = G.mtv(R, (target[0] - X[X_POS], target[1] - X[X_POS + 1], target[2] - X[X_POS + 2]))
     return fix_from_geometry(e_true, usbl, times)
 
 
@@ -241,7 +223,7 @@ def sense(X, target, usbl):
     """``sense_into`` with new arrays: (R, e, d, rho, v_r, omega)."""
     R = np.empty((3, 3))
     e, d, rho = sense_into(X, target, usbl, R, np.empty(usbl.receivers.shape[0]))
-    return R, V.arr(e), V.arr(d), rho, X[7:10].copy(), X[10:13].copy()
+    return R, G.arr(e), G.arr(d), rho, X[X_VEL:X_VEL + 3].copy(), X[X_RATE:X_RATE + 3].copy()
 
 
 @njit
@@ -256,38 +238,14 @@ def law_current(t, X, R, omega, e, cfg):
 @njit_internal
 def current_for_law(t, X, R, omega, e, current_mode, estimate_rate, table):
     """``law_current`` on the fields it uses (the hot path passes no LoopConfig: each
-    call with it counts references to its ~50 arrays, about 0.5 µs)."""
+    call with it counts references to its ~50 arrays, about 0.5 µs): the NED current of
+    this run's table at t, told as ``control_step.told_current`` tells it."""
     zero = (0.0, 0.0, 0.0)
-    if current_mode == CURRENT_KNOWN:  # Section V-A, and its rates when it varies
-        c, c_dot, c_ddot = current_derivatives(t, table)
-        return V.mtv(R, c), V.mtv(R, c_dot), V.mtv(R, c_ddot), False
-    if current_mode == CURRENT_OBSERVER:
-        v_c = (X[19], X[20], X[21])
-        if estimate_rate == RATE_OBSERVER:
-            # The whole rate of (25): v̂̇_c = -S(ω)v̂_c - ẽ, i.e. Rᵀċ = -ẽ, with the innovation
-            # taken as constant in NED for ω̇_d (Rᵀc̈ = 0: by (26), d/dt(Rẽ) = -R(k_obs ẽ + ṽ_c)
-            # and ṽ_c ≈ -k_obs ẽ once ẽ follows ṽ_c; docs/theory-currents.md).
-            e_til = (e[0] - X[16], e[1] - X[17], e[2] - X[18])
-            return v_c, V.neg(e_til), zero, True
-        # Certainty equivalence (27): v̂_c treated as the constant current it estimates.
-        return v_c, zero, zero, True
-    return zero, zero, zero, False
-
-
-@njit_internal
-def keep_belief(aux, e, fresh, guarded, v_c, gains):
-    """What the law believed at this evaluation, for the log: the target position e (body),
-    whether it came from a fresh fix, and the current it used (after the estimate guard)."""
-    for i in range(3):
-        aux[A_E + i] = e[i]
-    aux[A_FRESH] = 1.0 if fresh else 0.0
-    aux[A_GUARDED] = 1.0 if guarded else 0.0
-    used = V.tup(v_c)
-    if guarded:  # the law scaled it back (an estimate, or a known current beyond V_d)
-        zero = (0.0, 0.0, 0.0)
-        used = _guard_current(used, zero, zero, gains.Vd, gains.current_limit)[0]
-    for i in range(3):
-        aux[A_VC_USED + i] = used[i]
+    c_ned = (zero, zero, zero)
+    if current_mode == CURRENT_KNOWN:
+        c_ned = current_derivatives(t, table)
+    return told_current(current_mode, estimate_rate, R, c_ned, (X[XV_VC], X[XV_VC + 1],
+                        X[XV_VC + 2]), (e[0] - X[XV_E], e[1] - X[XV_E + 1], e[2] - X[XV_E + 2]))
 
 
 # Scratch of the continuous loop (``ContinuousWork``): R (3x3), the receivers' times of
@@ -340,14 +298,13 @@ def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rat
     the kernel passes it ``borrowed`` arrays, so the call counts no references. Not inlined:
     numba decides ``full is None`` when compiling only on a function's own argument."""
     e, d, rho = sense_into(X, target, usbl, R, times)
-    v_r = (X[7], X[8], X[9])
-    omega = (X[10], X[11], X[12])
-    d2 = (X[13], X[14], X[15])
+    v_r = (X[X_VEL], X[X_VEL + 1], X[X_VEL + 2])
+    omega = (X[X_RATE], X[X_RATE + 1], X[X_RATE + 2])
     v_c, c_rate, c_accel, guard = current_for_law(t, X, R, omega, e, current_mode,
                                                   estimate_rate, table)
-    tau, omega_g, q, z, V2, _, _, guarded = law_core(
-        d, rho, v_r, v_c, c_rate, c_accel, omega, R, d2, (q_ref[0], q_ref[1], q_ref[2], q_ref[3]),
-        gains, veh_law, (0.0, 0.0, 0.0), False, guard)
+    tau, q, z, V2, guarded, d2_rate, de, dv = continuous_rates(
+        e, d, rho, v_r, omega, R, X[X_LAW:N_STATE], q_ref, (v_c, c_rate, c_accel, guard), gains,
+        veh_law, k_obs, current_mode == CURRENT_OBSERVER)
     vc = current_derivatives(t, table)[0]
     if full is None:
         plant_rates(X, tau, plant_params, vc, out)  # fills out[0:13]
@@ -360,18 +317,10 @@ def evaluate_fields(t, X, q_ref, target, usbl, table, current_mode, estimate_rat
             fw[F_VC + i] = vc[i]
         full_rates(X, fw[F_TAU6:F_FINS], fw[F_FINS:F_VC], False, full, fw[F_VC:F_SCRATCH],
                    out, fw[F_SCRATCH:])
-    d2_rate = V.cross(omega_g, d2)
     for i in range(3):
-        out[13 + i] = d2_rate[i]
-    if current_mode == CURRENT_OBSERVER:
-        de, dv = observer_rate((X[16], X[17], X[18]), (X[19], X[20], X[21]), e, v_r, omega,
-                               k_obs)
-        for i in range(3):
-            out[16 + i] = de[i]
-            out[19 + i] = dv[i]
-    else:
-        for i in range(16, N_STATE):
-            out[i] = 0.0
+        out[XV_D2 + i] = d2_rate[i]
+        out[XV_E + i] = de[i]
+        out[XV_VC + i] = dv[i]
     return tau, q, z, V2, rho, e, guarded, v_c
 
 
@@ -382,7 +331,7 @@ def evaluate(t, X, q_ref, cfg):
     tau, q, z, V2, rho, e, guarded, v_c = evaluate_into(t, X, q_ref, cfg, w.k1, w.R, w.times,
                                                         w.full)
     tau_a, q_a, z_a = law_arrays(tau, q, z)
-    return w.k1, tau_a, q_a, z_a, V2, rho, V.arr(e), guarded, V.arr(v_c)
+    return w.k1, tau_a, q_a, z_a, V2, rho, G.arr(e), guarded, G.arr(v_c)
 
 
 @njit
@@ -406,15 +355,14 @@ def rk4_closed_loop_inplace(t, X, q_ref, dt, cfg, w):
                         cfg.veh_plant.flat, None, w)
 
 
-@njit_inline
-def rk4_finish(x, acc, n, dt):
-    """The end of an RK4 step in place: x[:n] += dt/6 (k1 + 2 k2 + 2 k3 + k4), ``acc`` the
-    weighted sum, then the quaternion x[3:7] renormalised."""
-    for i in range(n):
-        x[i] += dt / 6.0 * acc[i]
-    q = np.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
-    for i in range(3, 7):
-        x[i] = quotient(x[i], q)
+@njit_internal
+def _closed_loop_rate(t, x, out, args):
+    """Ẋ of the continuous closed loop for the RK4 scaffold (``rk4.rk4_inplace``): the
+    LoopConfig fields of ``evaluate_fields`` and its scratch, as ``args``."""
+    (q_ref, target, usbl, table, current_mode, estimate_rate, k_obs, gains, veh_law,
+     plant_params, full, R, times, fw) = args
+    evaluate_fields(t, x, q_ref, target, usbl, table, current_mode, estimate_rate, k_obs,
+                    gains, veh_law, plant_params, full, out, R, times, fw)
 
 
 @njit_inline
@@ -422,25 +370,10 @@ def rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate
                     gains, veh_law, plant_params, full, w):
     """One RK4 step of the whole continuous loop, in place, with ``w.k1`` = Ẋ at (t, X)
     already evaluated (``evaluate_fields``); ``w``: the run's ContinuousWork, so nothing is
-    allocated. X += dt/6 (k1 + 2 k2 + 2 k3 + k4), then the quaternion renormalised."""
-    k1, k, acc, xt, R, times, fw = w.k1, w.k, w.acc, w.xt, w.R, w.times, w.full
-    h = 0.5 * dt
-    for i in range(N_STATE):
-        acc[i] = k1[i]
-        xt[i] = X[i] + h * k1[i]
-    for stage in range(3):  # k2, k3, k4
-        evaluate_fields(t + dt if stage == 2 else t + h, xt, q_ref, target, usbl, table,
-                        current_mode, estimate_rate, k_obs, gains, veh_law, plant_params, full,
-                        k, R, times, fw)
-        if stage < 2:
-            ahead = h if stage == 0 else dt
-            for i in range(N_STATE):
-                acc[i] += 2.0 * k[i]
-                xt[i] = X[i] + ahead * k[i]
-        else:
-            for i in range(N_STATE):
-                acc[i] += k[i]
-    rk4_finish(X, acc, N_STATE, dt)
+    allocated."""
+    rk4_inplace(_closed_loop_rate, t, X, N_STATE, dt, True, w.k1, w.k, w.acc, w.xt,
+                (q_ref, target, usbl, table, current_mode, estimate_rate, k_obs, gains,
+                 veh_law, plant_params, full, w.R, w.times, w.full))
 
 
 @njit
@@ -453,6 +386,13 @@ def rk4_closed_loop(t, X, q_ref, dt, cfg):
     return Xn
 
 
+@njit_internal
+def _plant_rate(t, x, out, args):
+    """ẋ of the reduced plant (eqs. 1-2, 17) for ``rk4.rk4_inplace``: args = (τ, P, v_c)."""
+    tau, P, current_ned = args
+    plant_rates(x, tau, P, current_ned, out)
+
+
 @njit
 def rk4_plant_inplace(x, tau, dt, veh, current_ned, work):
     """One RK4 step of one vehicle's plant, in place, with the input held (zero-order hold);
@@ -461,19 +401,8 @@ def rk4_plant_inplace(x, tau, dt, veh, current_ned, work):
     the RK4 result (callers pass ``current_step_mean``). The step API, the Gymnasium
     environment and the tests use it; runs step blocks of vehicles (lanes.rk4_lanes, the
     same arithmetic)."""
-    P = veh.flat
-    acc, k, xt = work[0], work[1], work[4]
-    for i in range(N_PLANT):
-        xt[i] = x[i]
-        acc[i] = 0.0
-    for stage in range(4):  # k1 .. k4; acc = k1 + 2 k2 + 2 k3 + k4
-        plant_rates(xt, tau, P, current_ned, k)
-        weight = 1.0 if (stage == 0 or stage == 3) else 2.0
-        h = 0.5 * dt if stage < 2 else dt
-        for i in range(N_PLANT):
-            acc[i] += weight * k[i]
-            xt[i] = x[i] + h * k[i]
-    rk4_finish(x, acc, N_PLANT, dt)
+    rk4_inplace(_plant_rate, 0.0, x, N_PLANT, dt, False, work[2], work[1], work[0], work[4],
+                (tau, veh.flat, current_ned))
 
 
 @njit
@@ -489,56 +418,57 @@ def write_row(log, row, t, st, target, current_table, current_mode):
     """One row of COLUMNS from the run state ``st`` (scalar copies: cheap to compile, no
     temporaries)."""
     X, tau, z, aux = st.X, st.tau, st.z, st.aux
-    R = quat_to_rotmat(X[3:7])
+    R = quat_to_rotmat(X[X_QUAT:X_QUAT + 4])
     vc = current_derivatives(t, current_table)[0]
-    vcb = V.mtv(R, vc)
+    vcb = G.mtv(R, vc)
     eul = euler_zyx_tuple(R)
     out = log[row]
-    out[0] = t
+    out[LOG_T] = t
     for i in range(7):
-        out[1 + i] = X[i]  # x, y, z, qw, qx, qy, qz
+        out[LOG_POS + i] = X[X_POS + i]  # x, y, z, qw, qx, qy, qz
     for i in range(3):
-        out[8 + i] = eul[i]
-        out[11 + i] = X[7 + i] + vcb[i]  # over ground
-        out[14 + i] = X[7 + i]  # relative to the water
-        out[17 + i] = X[10 + i]
-        out[34 + i] = vc[i]
+        out[LOG_EULER + i] = eul[i]
+        out[LOG_VEL_GROUND + i] = X[X_VEL + i] + vcb[i]  # over ground
+        out[LOG_VEL_WATER + i] = X[X_VEL + i]  # relative to the water
+        out[LOG_RATE + i] = X[X_RATE + i]
+        out[LOG_VC + i] = vc[i]
     for i in range(4):
-        out[20 + i] = tau[i]
-    out[24] = aux[A_RHO]
+        out[LOG_TAU + i] = tau[i]
+    out[LOG_RHO] = aux[A_RHO]
     for i in range(8):
-        out[25 + i] = z[i]
-    out[33] = aux[A_V2]
-    for i in range(37, 43):
-        out[i] = 0.0
+        out[LOG_Z + i] = z[i]
+    out[LOG_V2] = aux[A_V2]
+    for i in range(6):
+        out[LOG_VC_HAT + i] = 0.0  # and LOG_ETIL
     if current_mode != CURRENT_NONE:  # the current the law used, after the guard, in NED
-        vch = V.mv(R, (aux[A_VC_USED], aux[A_VC_USED + 1], aux[A_VC_USED + 2]))
+        vch = G.mv(R, (aux[A_VC_USED], aux[A_VC_USED + 1], aux[A_VC_USED + 2]))
         for i in range(3):
-            out[37 + i] = vch[i]
-    dx, dy, dz = target[0] - X[0], target[1] - X[1], target[2] - X[2]
+            out[LOG_VC_HAT + i] = vch[i]
+    dx, dy, dz = target[0] - X[X_POS], target[1] - X[X_POS + 1], target[2] - X[X_POS + 2]
     if current_mode == CURRENT_OBSERVER:
-        e_true = V.mtv(R, (dx, dy, dz))
-        etil = V.mv(R, (e_true[0] - X[16], e_true[1] - X[17], e_true[2] - X[18]))
+        e_true = G.mtv(R, (dx, dy, dz))
+        etil = G.mv(R, (e_true[0] - X[XV_E], e_true[1] - X[XV_E + 1], e_true[2] - X[XV_E + 2]))
         for i in range(3):
-            out[40 + i] = etil[i]
+            out[LOG_ETIL + i] = etil[i]
     for i in range(3):
-        out[43 + i] = aux[A_E + i]
-    out[46] = aux[A_FRESH]
-    out[47] = aux[A_GUARDED]
-    out[48] = np.sqrt(dx * dx + dy * dy + dz * dz)
-    for i in range(6):  # plant_full.LOG_COLUMNS, kept by log_actuators
-        out[LOG0 + i] = st.act[14 + i]
+        out[LOG_E + i] = aux[A_E + i]
+    out[LOG_FRESH] = aux[A_FRESH]
+    out[LOG_GUARDED] = aux[A_GUARDED]
+    out[LOG_TRUE_RANGE] = np.sqrt(dx * dx + dy * dy + dz * dz)
+    for i in range(6):  # plant_full's applied force, kept by log_actuators
+        out[LOG_APPLIED + i] = st.act[ACT_LOGGED + i]
     for i in range(N_FINS):
-        out[LOG0 + 6 + i] = st.act[6 + i]
+        out[LOG_FINS + i] = st.act[ACT_FIN_ANGLES + i]
 
 
 @njit_internal
 def log_actuators(st, plant_model, act_model, full):
-    """The applied generalized force for the log (RunState.act[14:20]): the actuators' at the
+    """The applied generalized force for the log (RunState.act's ACT_LOGGED): the actuators' at the
     current state on the full plant, the command itself with ideal actuators on the reduced."""
     act = st.act
     if plant_model == PLANT_FULL:
-        applied_for_log(st.X, act[0:6], act[6:10], act_model == ACT_FINS, full, act[14:20])
+        applied_for_log(st.X, act[ACT_TAU6:ACT_TAU6 + 6], act[ACT_FIN_ANGLES:ACT_FIN_COMMANDS],
+                        act_model == ACT_FINS, full, act[ACT_LOGGED:ACT_LOGGED + 6])
     else:
         log_command(act, st.tau)
 
@@ -547,10 +477,10 @@ def log_actuators(st, plant_model, act_model, full):
 def log_command(act, tau):
     """``log_actuators`` of the reduced plant: the command itself (ideal actuators)."""
     for i in range(6):
-        act[14 + i] = 0.0
-    act[14] = tau[0]
+        act[ACT_LOGGED + i] = 0.0
+    act[ACT_LOGGED] = tau[0]  # X
     for i in range(3):
-        act[17 + i] = tau[1 + i]
+        act[ACT_LOGGED + 3 + i] = tau[1 + i]  # K, M, N
 
 
 @njit_internal
@@ -562,92 +492,35 @@ def all_finite(X):
 
 
 @njit_inline
-def control_instant(t, X, q_ref, tau_prev, link, metrics, aux, table, veh, rng, law_state,
-                    z_out, R_m, s, T, current_mode, estimate_rate, law, gains, veh_law, baseline,
-                    k_obs, sound_speed):
-    """Sampled mode, one control instant: sensors, the USBL fix (or the prediction between
-    fixes), the current the law uses, the law (the paper's, or a baseline of baselines.py on
-    the same e_use, with its state ``law_state``), saturation; then d2 and the observer (or
-    the dead-reckoning predictor) are advanced over the control period. Mutates X, link,
-    metrics, law_state and the belief kept in ``aux`` (e used, fresh fix, guarded, current
-    used); the new command replaces ``tau_prev`` (once the accelerometer has read it), q
-    goes into ``q_ref``, z into ``z_out`` and the measured attitude into ``R_m`` (3x3
-    scratch), so nothing is allocated. ``table``, ``veh``: this run's current
-    (current_pieces) and plant vehicle; the rest (``s``: SensorConfig, ``T``: the control
-    period, then LoopConfig's fields of the same names, ``sound_speed`` the assumed array's)
-    is shared by the runs of a batch, unpacked once per kernel call: a LoopConfig read at
-    every instant counts references to its ~50 arrays (about 0.5 µs an instant).
-    Returns (V2, rho). Inlined into the kernel (``lanes.advance_lanes``)."""
-    v_r, omega, accel = onboard_measurements_into(X, tau_prev, s, veh, rng, R_m)
-    if current_mode == CURRENT_OBSERVER:
-        v_c = (X[19], X[20], X[21])
-    else:
-        v_c = current_for_law(t, X, R_m, omega, (0.0, 0.0, 0.0), current_mode,
-                              estimate_rate, table)[0]
-
-    # The fix delivered since the last instant, brought forward to now (age t - t_fix).
-    fresh = False
-    e_use = (X[16], X[17], X[18])
-    if link[4] > 0.5:
-        link[4] = 0.0
+def control_instant(t, X, vs, link, metrics, table, veh, rng, R_m, s, T, step_cfg):
+    """Sampled mode, one control instant of a simulated vehicle: its sensors
+    (``sensors.onboard_measurements_into``: the accelerometer reads the command still held
+    in ``vs.tau``, the attitude goes into ``R_m``, 3x3 scratch), the fix the link delivered
+    since the last instant, the current of this run's ``table`` at t, then the vehicle's own
+    ``control_step.control_step`` on its state ``vs`` (VehicleState: views of the RunState)
+    with ``step_cfg`` (StepConfig); the link and metrics count what happened. ``veh``: the
+    run's plant vehicle (accelerometer); ``s``: the SensorConfig; ``T``: the control
+    period. Returns (V2, rho). Inlined into the kernel (``lanes.advance_lanes``)."""
+    v_r, omega, accel = onboard_measurements_into(X, vs.tau, s, veh, rng, R_m)
+    have_fix = link[L_HAVE_FIX] > 0.5
+    if have_fix:
+        link[L_HAVE_FIX] = 0.0
         metrics[M_RECEIVED] += 1
-        e_fix = (link[6], link[7], link[8])
-        age = t - link[5]
-        if age > 0.0:  # ė = -v_r - v_c - S(ω)e over the age
-            e_fix = V.add(e_fix, V.scale(age, V.sub(V.sub(V.neg(v_r), v_c),
-                                                    V.cross(omega, e_fix))))
-        accept = True
-        if s.gate and not gate_accepts(e_fix, (X[16], X[17], X[18]), s, sound_speed):
-            link[10] += 1
-            accept = link[10] > s.gate_max_rejections  # re-acquire after a run of rejections
-        if accept:
-            link[10] = 0.0
-            fresh = True
-            e_use = e_fix
-            metrics[M_USED] += 1
+    zero = (0.0, 0.0, 0.0)
+    c_ned = (zero, zero, zero)
+    if step_cfg.current_mode == CURRENT_KNOWN:
+        c_ned = current_derivatives(t, table)
+    V2, rho, fresh, rejected, flags, _, _ = control_step(
+        vs, T, have_fix, (link[L_E_FIX], link[L_E_FIX + 1], link[L_E_FIX + 2]), t - link[L_T_FIX], v_r, omega, R_m, accel,
+        c_ned, step_cfg)
+    if fresh:
+        metrics[M_USED] += 1
+    elif rejected:
+        metrics[M_REJECTED] += 1
+        if link[L_OUTLIER] > 0.5:
+            metrics[M_OUTLIERS_REJECTED] += 1
         else:
-            metrics[M_REJECTED] += 1
-            if link[9] > 0.5:
-                metrics[M_OUTLIERS_REJECTED] += 1
-            else:
-                metrics[M_GOOD_REJECTED] += 1
-    rho = norm3(e_use)
-    d = (e_use[0] / rho, e_use[1] / rho, e_use[2] / rho)
-    # The observer's innovation this instant (zero without a fresh fix: no measurement).
-    e_obs = e_use if fresh else (X[16], X[17], X[18])
-    vc_t, c_rate, c_accel, guard = current_for_law(t, X, R_m, omega, e_obs, current_mode,
-                                                    estimate_rate, table)
-    if law == LAW_BATISTA:
-        tau_t, omega_g, q_t, z_t, V2, _, _, guarded = law_core(
-            d, rho, v_r, vc_t, c_rate, c_accel, omega, R_m,
-            (X[13], X[14], X[15]), (q_ref[0], q_ref[1], q_ref[2], q_ref[3]), gains,
-            veh_law, accel, s.use_accel, guard)
-        d2 = rotate_tuple(V.scale(T, omega_g), (X[13], X[14], X[15]))  # exp(S(ω_g) T) d2
-        X[13], X[14], X[15] = d2[0], d2[1], d2[2]
-    else:  # a baseline on the same e_use; z carries its own errors, q_ref is left as is
-        tau_t, z_t = baseline_step(law, e_use, v_r, omega, R_m, T, baseline,
-                                   law_state, s)
-        q_t = (q_ref[0], q_ref[1], q_ref[2], q_ref[3])
-        V2 = 0.0
-        guarded = False
-    tau = tau_prev  # the held command: read above (onboard_measurements), replaced here
-    for i in range(4):
-        tau[i] = tau_t[i]
-        q_ref[i] = q_t[i]
-    for i in range(8):
-        z_out[i] = z_t[i]
-    keep_belief(aux, e_use, fresh, guarded, vc_t, gains)
-    flags = saturate_inplace(tau, s)
-    if fresh and current_mode == CURRENT_OBSERVER:
-        a, b = observer_step_t((X[16], X[17], X[18]), (X[19], X[20], X[21]), e_use, v_r, omega,
-                               k_obs, T)
-    elif fresh:
-        a, b = predict_step_t(e_use, v_c, v_r, omega, T)
-    else:
-        a, b = predict_step_t((X[16], X[17], X[18]), v_c, v_r, omega, T)
-    for i in range(3):
-        X[16 + i] = a[i]
-        X[19 + i] = b[i]
+            metrics[M_GOOD_REJECTED] += 1
     for i in range(4):
         if flags[i]:
             metrics[M_SAT + i] += T
@@ -661,21 +534,21 @@ def ping(t, X, link, metrics, target, s, usbl, ut, rng, times):
     """Interrogate the transponder: a dropout, or a fix now (no latency) or a reply expected
     after the two-way travel time. (``s``: sensors; ``usbl``/``ut``: assumed and true array;
     ``times``: scratch for the receivers' times of arrival.)"""
-    if link[0] > 0.5:  # still waiting for the last reply: the transceiver does not re-ping
+    if link[L_PENDING] > 0.5:  # still waiting for the last reply: the transceiver does not re-ping
         return
     metrics[M_PINGS] += 1
     e = true_position_body_t(X, target)
     m = ut.mount
-    rho_true = norm3((e[0] - m[0], e[1] - m[1], e[2] - m[2]))
+    rho_true = norm((e[0] - m[0], e[1] - m[1], e[2] - m[2]))
     p = s.p_drop + s.p_drop_per_m * rho_true
     if p > 0.0 and rng.random() < p:
         metrics[M_DROPPED] += 1
         return
     if s.latency:
-        link[0] = 1.0
-        link[1] = t
-        link[2] = t + 2.0 * rho_true / ut.sound_speed
-        link[3] = rho_true
+        link[L_PENDING] = 1.0
+        link[L_T_PING] = t
+        link[L_T_ARRIVAL] = t + 2.0 * rho_true / ut.sound_speed
+        link[L_RHO_PING] = rho_true
     else:
         deliver(t, X, -1.0, link, metrics, target, s, usbl, ut, rng, times)
 
@@ -684,11 +557,12 @@ def ping(t, X, link, metrics, target, s, usbl, ut, rng, times):
 def deliver(t, X, rho_ping, link, metrics, target, s, usbl, ut, rng, times):
     """A reply has arrived: make the fix and keep it for the next control instant."""
     e_fix, outlier = usbl_fix_into(X, rho_ping, target, s, usbl, ut, rng, times)
-    link[0] = 0.0
-    link[4] = 1.0
-    link[5] = t
-    link[6], link[7], link[8] = e_fix[0], e_fix[1], e_fix[2]
-    link[9] = 1.0 if outlier else 0.0
+    link[L_PENDING] = 0.0
+    link[L_HAVE_FIX] = 1.0
+    link[L_T_FIX] = t
+    for i in range(3):
+        link[L_E_FIX + i] = e_fix[i]
+    link[L_OUTLIER] = 1.0 if outlier else 0.0
     if outlier:
         metrics[M_OUTLIERS] += 1
 
@@ -713,29 +587,24 @@ def current_step_mean(t, dt, table, out):
 
 
 @njit_internal
-def termination(step, t, X, rho, V2, stop_radius, stop_confirmations, n_steps, counters,
-                metrics):
-    """After the law has run at ``step``: (done, status). The stop rule is the vehicle's:
-    its measured or predicted range ``rho`` inside the stop radius at ``stop_confirmations``
-    consecutive evaluations; the verdict on the truth comes later."""
+def termination(step, t, X, V2, stop_confirmations, n_steps, counters, metrics):
+    """After the law has run at ``step``: (done, status). The stop rule is the vehicle's
+    (``control_step.stop_count``, counted in ``counters[C_INSIDE]``): ``stop_confirmations``
+    consecutive fresh fixes inside the stop radius; the verdict on the truth comes later."""
     if not all_finite(X) or not np.isfinite(V2):
         return True, NOT_FINITE
-    if rho < stop_radius:
-        counters[C_INSIDE] += 1
-        if counters[C_INSIDE] >= stop_confirmations:
-            metrics[M_T_REACH] = t
-            return True, BELIEVED_INSIDE
-    else:
-        counters[C_INSIDE] = 0
+    if counters[C_INSIDE] >= stop_confirmations:
+        metrics[M_T_REACH] = t
+        return True, BELIEVED_INSIDE
     return step >= n_steps, TIME_OUT
 
 
 @njit_internal
 def account(X, p_old, tau, dt, metrics):
     """Path length, control effort and peak inputs over one plant step."""
-    dx = X[0] - p_old[0]
-    dy = X[1] - p_old[1]
-    dz = X[2] - p_old[2]
+    dx = X[X_POS] - p_old[0]
+    dy = X[X_POS + 1] - p_old[1]
+    dz = X[X_POS + 2] - p_old[2]
     metrics[M_PATH] += np.sqrt(dx * dx + dy * dy + dz * dz)
     for i in range(4):
         metrics[M_EFFORT + i] += tau[i] * tau[i] * dt
@@ -749,20 +618,12 @@ def new_run_state(X0, q_ref0):
     metrics[M_T_REACH] = -1.0  # not reached
     aux = np.zeros(N_AUX)
     aux[A_RHO] = np.inf
-    counters = np.zeros(3, dtype=np.int64)
+    counters = np.zeros(N_COUNTERS, dtype=np.int64)
     counters[C_STATUS] = RUNNING
     return RunState(X=np.array(X0, dtype=float), q_ref=np.array(q_ref0, dtype=float),
                     metrics=metrics, link=np.zeros(N_LINK), tau=np.zeros(4), z=np.zeros(8),
                     aux=aux, counters=counters, act=np.zeros(N_ACT),
                     law_state=np.zeros(N_BASELINE_STATE))
-
-
-def record_of(parts, names=None):
-    """A namedtuple of scalars and arrays (UsblArrays, SensorConfig, GainArrays,
-    VehicleArrays) as a ``_jit.record`` of copies of its fields (``names``: those to keep,
-    default all), which the kernels read as they read the namedtuple. Built from the
-    LoopConfig at each kernel call, so it always holds the LoopConfig's values."""
-    return record(**{name: getattr(parts, name) for name in (names or parts._fields)})
 
 
 def records_of(parts_list, names=None):
@@ -778,10 +639,6 @@ KernelRecords = namedtuple("KernelRecords", ["usbl", "usbl_true", "sensors", "ga
                                              "veh_law"])
 
 
-# A vehicle as a record (the law's; each lane's plant vehicle, for the accelerometer): every
-# VehicleArrays field but ``flat``, which numpy.record.flat would hide (neither
-# ``homing.law_core`` nor ``vehicle.linear_acceleration`` reads it).
-VEHICLE_FIELDS = tuple(name for name in VehicleArrays._fields if name != "flat")
 
 
 def kernel_records(cfg):
@@ -865,8 +722,9 @@ def continuous_kernel(st, cc, log, step_end, full):
         aux[A_V2] = V2
         aux[A_RHO] = rho
         keep_belief(aux, e, True, guarded, v_c, gains)
-        done, status = termination(step, t, X, rho, V2, stop_radius, stop_confirmations,
-                                   n_steps, counters, metrics)
+        counters[C_INSIDE] = stop_count(counters[C_INSIDE], True, rho, stop_radius)
+        done, status = termination(step, t, X, V2, stop_confirmations, n_steps, counters,
+                                   metrics)
         log_now = step == next_log
         if log_now:
             next_log += log_every
@@ -874,16 +732,16 @@ def continuous_kernel(st, cc, log, step_end, full):
             if full is None:
                 log_command(act, tau_held)
             else:
-                act[0] = tau[0]
+                act[ACT_TAU6] = tau[0]
                 for i in range(3):
-                    act[3 + i] = tau[1 + i]
+                    act[ACT_TAU6 + 3 + i] = tau[1 + i]
                 log_actuators(st, PLANT_FULL, act_model, full_arrays)
             write_row(log, row, t, st, target, table, current_mode)
             row += 1
         if done:
             counters[C_STATUS] = status
             break
-        p_old[0], p_old[1], p_old[2] = X[0], X[1], X[2]
+        p_old[0], p_old[1], p_old[2] = X[X_POS], X[X_POS + 1], X[X_POS + 2]
         rk4_step_fields(t, X, q_ref, dt, target, usbl, table, current_mode, estimate_rate,
                         k_obs, gains, veh_law, plant_params, full_arrays, w)
         account(X, p_old, tau_held, dt, metrics)
