@@ -170,8 +170,6 @@ def test_pure_pursuit_heading_error_decays_as_its_designed_autopilot():
     """A level target 20 deg off the bow, cruising at V_d, the reference filter off (the raw
     step): the heading error follows the designed closed loop of the coupled sway-yaw pair,
     e^{(A - b k) t} x0 (the couplings with speed, roll and pitch stay below 5 % of it)."""
-    from scipy.linalg import expm
-
     d = paper1_sampled("pure-pursuit", t_max=40.0,
                        target={"position_ned_m": [500.0, 500.0, 50.0]},
                        initial={"euler_deg": [0.0, 0.0, 25.0],
