@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 
 from usbl_homing.controller import HomingController, Measurement
-from usbl_homing.homing import homing_law
+from usbl_homing.homing import homing_law, initial_free_direction, reference_velocity
 from usbl_homing.scenario import load_scenario
 
 Q_LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
@@ -42,8 +42,10 @@ def test_guarded_current_is_what_the_law_used():
     cmd = ctl.step(Measurement.from_fix(e, [1.5, 0.1, 0.0], [0.0, 0.0, 0.01], Q_LEVEL), 0.1)
     assert cmd.current_guarded
     rho = np.linalg.norm(e)
-    _, fresh = _controller(raw, 0.5)
-    d2 = fresh._inputs(Measurement.from_fix(e, [1.5, 0.1, 0.0], [0.0, 0.0, 0.01], Q_LEVEL))[-1]
+    # d20 at this first fix ("level", after eq. 7) on r1 = v_r^O / V_d with the used current
+    Vd = ctl.gains.Vd
+    r1 = reference_velocity(e / rho, cmd.current_body_mps, Vd)[0] / Vd
+    d2 = initial_free_direction(r1, np.eye(3), True)
     tau = homing_law(e / rho, rho, np.array([1.5, 0.1, 0.0]), cmd.current_body_mps,
                      np.zeros(3), np.zeros(3), np.array([0.0, 0.0, 0.01]), np.eye(3), d2,
                      Q_LEVEL, ctl.gains, ctl.vehicle, np.zeros(3), False, False)[0]
