@@ -9,7 +9,7 @@ printed first).
 2. paper-1 in continuous mode, compiled: plant steps per second (goal >= 1e6);
 3. the README's first command in a fresh environment (an empty numba cache, compile
    included) against a later process that loads the cache (goal <= 10 s); and (3b) after a
-   reinstall of the same source, which loads the package's own cache (usbl_homing._cache);
+   reinstall of the same source, which loads the package's own cache (usbl_homing.core.cache);
 4. a 1e6-row run log written as run.csv and as run.npz, and the peak memory of the run and
    the write against the size of the log (goals: <= 3 s, <= 1.2x);
 5. one paper-3 run compiled against NUMBA_DISABLE_JIT=1 on the same first 60 s.
@@ -28,7 +28,7 @@ import time
 CHILD = r"""
 import json, sys, time, dataclasses
 from usbl_homing.scenario import load_scenario
-from usbl_homing.runner import simulate
+from usbl_homing.engine.runner import simulate
 sc = load_scenario(sys.argv[1])
 if sys.argv[2] != "full":
     sc = dataclasses.replace(sc, t_max=float(sys.argv[2]))
@@ -45,8 +45,8 @@ print(json.dumps({"steps": traj.steps, "wall": best}))
 LANES_CHILD = r"""
 import json, time
 from usbl_homing.scenario import load_scenario
-from usbl_homing.runner import simulate, simulate_batch
-from usbl_homing.campaign import run_seed
+from usbl_homing.engine.runner import simulate, simulate_batch
+from usbl_homing.campaigns.campaign import run_seed
 sc = load_scenario("paper-3")
 seeds = [run_seed(1, k) for k in range(64)]
 simulate_batch(sc, seeds[:2], [10 ** 12] * 2)  # compile or load the cache
@@ -73,8 +73,8 @@ LOG = r"""
 import json, sys, time, dataclasses, tempfile, tracemalloc
 from pathlib import Path
 from usbl_homing.scenario import load_scenario
-from usbl_homing.runner import simulate
-from usbl_homing.output import write_csv, write_npz
+from usbl_homing.engine.runner import simulate
+from usbl_homing.io.output import write_csv, write_npz
 sc = load_scenario("paper-3")
 sc = dataclasses.replace(sc, log_every=1, t_max=10000.0,
                          target_ned=sc.target_ned * 20)  # 1e6 plant steps, no arrival
@@ -118,7 +118,7 @@ def main():
           f"({'busy' if load[0] > 0.5 else 'quiet'})")
     env = dict(os.environ)
 
-    from usbl_homing.campaign import run_campaign
+    from usbl_homing.campaigns.campaign import run_campaign
 
     run_campaign("paper-3", 2, seed=0, workers=1, progress=False)  # warm
     t = time.perf_counter()
@@ -154,7 +154,7 @@ def main():
           f"<= 10 s: {verdict(first <= 10)}")
 
     # A reinstall: the package's source copied to a new path (new files, no __pycache__),
-    # twice, with the package's own cache (usbl_homing._cache) in an empty directory.
+    # twice, with the package's own cache (usbl_homing.core.cache) in an empty directory.
     import usbl_homing
     with tempfile.TemporaryDirectory() as tmp:
         walls = []

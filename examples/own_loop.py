@@ -20,10 +20,10 @@ import numpy as np
 
 from usbl_homing.controller import HomingController, Measurement
 from usbl_homing.rotations import quat_to_rotmat
-from usbl_homing.runner import initial_state, loop_config
+from usbl_homing.engine.runner import initial_state, loop_config
 from usbl_homing.scenario import load_scenario
-from usbl_homing.simulation import current_derivatives, current_step_mean, rk4_plant_inplace
-from usbl_homing.vehicle import N_PLANT
+from usbl_homing.engine.simulation import current_derivatives, current_step_mean, rk4_plant_inplace
+from usbl_homing.model.vehicle import N_PLANT
 
 LOG_COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "ur", "vr", "wr", "p", "q", "r",
                "tau_u", "tau_p", "tau_q", "tau_r", "rho", "fix")

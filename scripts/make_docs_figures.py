@@ -10,8 +10,8 @@ import argparse
 from pathlib import Path
 
 from usbl_homing import plots
-from usbl_homing.campaign import run_campaign
-from usbl_homing.runner import simulate
+from usbl_homing.campaigns.campaign import run_campaign
+from usbl_homing.engine.runner import simulate
 from usbl_homing.scenario import load_scenario
 
 RUN_PRESETS = ("paper-1", "paper-2", "paper-3")

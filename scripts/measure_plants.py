@@ -16,8 +16,8 @@ import tomllib
 
 import numpy as np
 
-from usbl_homing.plant_full import FIN_NAMES
-from usbl_homing.runner import simulate
+from usbl_homing.model.plant_full import FIN_NAMES
+from usbl_homing.engine.runner import simulate
 from usbl_homing.scenario import load_scenario, preset_text
 
 

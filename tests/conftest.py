@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from usbl_homing.runner import simulate
+from usbl_homing.engine.runner import simulate
 from usbl_homing.scenario import load_scenario
-from usbl_homing.usbl import ReceiverArray
+from usbl_homing.model.usbl import ReceiverArray
 
 def uncompiled_json(code, timeout=600):
     """Run ``code`` in a fresh interpreter with NUMBA_DISABLE_JIT=1 (numba's own switch: every
@@ -59,9 +59,9 @@ def user_loop(sc, n_control, fix_every, on_sample=None):
     Returns the commands and the final plant state."""
     from usbl_homing.controller import HomingController, Measurement
     from usbl_homing.rotations import quat_to_rotmat
-    from usbl_homing.runner import initial_state, loop_config
-    from usbl_homing.simulation import rk4_plant
-    from usbl_homing.usbl import measure
+    from usbl_homing.engine.runner import initial_state, loop_config
+    from usbl_homing.engine.simulation import rk4_plant
+    from usbl_homing.model.usbl import measure
     cfg = loop_config(sc)
     ctl = HomingController.from_scenario(sc)
     x = initial_state(sc, cfg)[0:13].copy()

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from usbl_homing.baselines import LAWS, design_gains
-from usbl_homing.runner import simulate
+from usbl_homing.control.baselines import LAWS, design_gains
+from usbl_homing.engine.runner import simulate
 from usbl_homing.scenario import ScenarioError, load_scenario, preset_text
 
 BASELINES = [law for law in LAWS if law != "batista2009"]
@@ -74,7 +74,7 @@ def test_coupled_autopilots_place_the_designed_eigenvalues(vehicle):
     eigenvalues: the pair's own modes with the unstable one reflected (NPS AUV II's sway-yaw
     pair is open-loop unstable, +0.218 1/s) and the angle at ω_n times the 2nd-order Bessel
     pair; and the loop held over the control period is stable."""
-    from usbl_homing.autopilot import BESSEL2, MIN_BANDWIDTH
+    from usbl_homing.control.autopilot import BESSEL2, MIN_BANDWIDTH
 
     sc = load_scenario(paper1_sampled("ilos", vehicle={"preset": vehicle}))
     veh, g = sc.law_vehicle, sc.baseline
@@ -128,7 +128,7 @@ def test_a_strong_righting_moment_gets_stable_non_zero_pitch_gains():
 def test_reference_filter_step_response_is_the_closed_form():
     """ä + 2ωȧ + ω² a = ω² c from rest at 0 with c = 0.5 rad held: sampled exactly,
     a(nT) = c (1 - (1 + ω nT) e^(-ω nT)); and through ±π the filter takes the short way."""
-    from usbl_homing.baselines import S_PSI_F, S_SET, reference_filter
+    from usbl_homing.control.baselines import S_PSI_F, S_SET, reference_filter
 
     w, T, c = 0.3, 0.1, 0.5
     state = np.zeros(14)

@@ -9,8 +9,8 @@ from scipy.linalg import expm
 from usbl_homing import bounds
 from usbl_homing import navigation as nav
 from usbl_homing.rotations import skew
-from usbl_homing.sensors import direction_covariance
-from usbl_homing.usbl import ReceiverArray, estimate_position_from_times, hemisphere17, measure
+from usbl_homing.sensing.sensors import direction_covariance
+from usbl_homing.model.usbl import ReceiverArray, estimate_position_from_times, hemisphere17, measure
 
 SIG_V, SIG_W, SIG_T, SIG_R = 0.01, np.deg2rad(0.1), 1e-6, 1.5  # paper-3's sensors
 T = 0.1
@@ -233,7 +233,7 @@ def test_the_kalman_filter_beats_observer_25_on_the_same_data():
     filter the minimum-variance linear one: on the same 50 seeds of paper-3's noise at
     100 m, its errors in p and v_c over 30-60 s are smaller (the measured ratios, 200 seeds:
     0.19 against 1.11 m, 0.014 against 0.112 m/s; docs/navigation.md)."""
-    from usbl_homing.observer import observer_step
+    from usbl_homing.control.observer import observer_step
     K = 600
     X, U = circling_truth(100.0, 30.0, K)
     arr = array("plane-wave")

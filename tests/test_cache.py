@@ -1,4 +1,4 @@
-"""Compiled kernels survive a reinstall (usbl_homing._cache): a copy of the package at another
+"""Compiled kernels survive a reinstall (usbl_homing.core.cache): a copy of the package at another
 path, with new file times, loads what the first copy compiled; a change anywhere in the
 package's source compiles afresh; NUMBA_CACHE_DIR still wins; old versions are pruned."""
 

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest
 
-from usbl_homing.campaign import run_campaign, run_seeds, success_interval, write_campaign
+from usbl_homing.campaigns.campaign import run_campaign, run_seeds, success_interval, write_campaign
 from usbl_homing.cli import main
-from usbl_homing.output import read_csv_table
-from usbl_homing.runner import simulate
+from usbl_homing.io.output import read_csv_table
+from usbl_homing.engine.runner import simulate
 from usbl_homing.scenario import load_scenario, preset_text
 
 SHORT = "t_max_s = 1500.0"
@@ -53,7 +53,7 @@ def test_run_k_equals_a_single_run_with_its_seed(small_campaign):
         row = small_campaign.rows[k]
         assert row["run"] == k and row["seed"] == seeds[k]
         traj = simulate(sc, seed=seeds[k])
-        from usbl_homing.campaign import flatten
+        from usbl_homing.campaigns.campaign import flatten
         single = {"run": k, **flatten(traj.summary(), traj.drawn)}
         assert comparable(single) == comparable(row)  # bit for bit: == on floats
 
@@ -253,7 +253,7 @@ def test_opt_in_decimated_logs(tmp_path):
     res = run_campaign(short_source(60.0), 3, seed=9, workers=2, progress=False,
                        log_period=5.0)
     write_campaign(tmp_path, res, plots=False)
-    from usbl_homing.output import read_csv
+    from usbl_homing.io.output import read_csv
     for k in range(3):
         cols = read_csv(tmp_path / "runs" / f"run-{k}.csv")
         np.testing.assert_allclose(np.diff(cols["t"]), 5.0)

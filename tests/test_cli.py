@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from usbl_homing.cli import main
-from usbl_homing.output import read_csv
+from usbl_homing.io.output import read_csv
 from usbl_homing.scenario import preset_text, scenario_presets
-from usbl_homing.simulation import COLUMNS
+from usbl_homing.engine.simulation import COLUMNS
 
 REQUIRED_COLUMNS = ("t x y z qw qx qy qz roll pitch yaw u v w ur vr wr p q r tau_u tau_p tau_q "
                     "tau_r rho z1 z2 z3_x z3_y z3_z z4_x z4_y z4_z V2").split()

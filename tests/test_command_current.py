@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 
 from usbl_homing.controller import HomingController, Measurement
-from usbl_homing.homing import homing_law, initial_free_direction, reference_velocity
+from usbl_homing.control.homing import homing_law, initial_free_direction, reference_velocity
 from usbl_homing.scenario import load_scenario
 
 Q_LEVEL = np.array([1.0, 0.0, 0.0, 0.0])

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest, wilcoxon
 
-from usbl_homing.campaign import run_campaign, run_seed
+from usbl_homing.campaigns.campaign import run_campaign, run_seed
 from usbl_homing.cli import main
-from usbl_homing.compare import law_source, paired_stats, parse_laws, run_compare, write_compare
-from usbl_homing.output import read_csv_table
-from usbl_homing.runner import simulate
+from usbl_homing.campaigns.compare import law_source, paired_stats, parse_laws, run_compare, write_compare
+from usbl_homing.io.output import read_csv_table
+from usbl_homing.engine.runner import simulate
 from usbl_homing.scenario import ScenarioError, load_scenario, preset_text
 
 LAWS = ["batista2009", "pure-pursuit", "ilos", "alos"]
@@ -122,7 +122,7 @@ def test_files_and_figure(small, tmp_path):
     assert (tmp_path / "compare.png").stat().st_size > 10_000
     # every gain each law flew with: the paper's law its k1, K2, K3, k_obs; a baseline every
     # [baseline] key, equal to what its kernel got (designed here: the coupled autopilots)
-    from usbl_homing.baselines import BASELINE_KEYS
+    from usbl_homing.control.baselines import BASELINE_KEYS
 
     g = on_disk["per_law"]["batista2009"]["gains"]
     sc = small.campaigns["batista2009"].scenario
@@ -195,7 +195,7 @@ def test_compare_on_a_dask_cluster_equals_local(small):
 
 def test_interrupt_keeps_finished_runs_starts_no_further_law_and_resume_completes(
         small, tmp_path, monkeypatch):
-    import usbl_homing.compare as compare
+    import usbl_homing.campaigns.compare as compare
 
     real = compare.run_campaign
 
@@ -230,7 +230,7 @@ def test_interrupt_keeps_finished_runs_starts_no_further_law_and_resume_complete
 def test_compare_writes_a_self_contained_report(tmp_path):
     """report.html of a comparison: every law's row and the paired tests, no external URL."""
     import re
-    from usbl_homing.compare import run_compare, write_compare
+    from usbl_homing.campaigns.compare import run_compare, write_compare
     import tomllib
     from usbl_homing.scenario import preset_text
     data = tomllib.loads(preset_text("monte-carlo"))

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from conftest import uncompiled_json
 
-from usbl_homing._jit import borrowed, record
-from usbl_homing.plant_full import PLANT_FULL
-from usbl_homing.runner import loop_config, simulate
+from usbl_homing.core.jit import borrowed, record
+from usbl_homing.model.plant_full import PLANT_FULL
+from usbl_homing.engine.runner import loop_config, simulate
 from usbl_homing.scenario import load_scenario
-from usbl_homing.simulation import (ContinuousConfig, KernelRecords, current_derivatives,
+from usbl_homing.engine.simulation import (ContinuousConfig, KernelRecords, current_derivatives,
                                     current_pieces, full_or_none, continuous_config,
                                     kernel_records)
-from usbl_homing.vehicle import VehicleArrays
+from usbl_homing.model.vehicle import VehicleArrays
 
 
 @numba.njit
@@ -136,7 +136,7 @@ def test_slices_do_not_change_a_continuous_run():
     """A continuous run in one slice equals the same run in the runner's slices (the kernel's
     state lives in RunState: the borrowed scratch is rebuilt each call)."""
     from usbl_homing import simulation as S
-    from usbl_homing.runner import initial_state
+    from usbl_homing.engine.runner import initial_state
 
     sc = dataclasses.replace(load_scenario("paper-2"), t_max=40.0)
     cfg = loop_config(sc)
@@ -157,7 +157,7 @@ def test_uncompiled_continuous_run_equals_the_compiled_one():
     """NUMBA_DISABLE_JIT=1 runs the same continuous kernel in plain Python (``borrowed`` is
     the identity there): the same IEEE operations in the same order, the same log."""
     code = ("import dataclasses, json; from usbl_homing.scenario import load_scenario;"
-            "from usbl_homing.runner import simulate;"
+            "from usbl_homing.engine.runner import simulate;"
             "t = simulate(dataclasses.replace(load_scenario('paper-1'), t_max=2.0));"
             "print(json.dumps(t.data.tolist()))")
     plain = np.array(uncompiled_json(code))

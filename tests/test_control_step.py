@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from usbl_homing.controller import HomingController, Measurement
-from usbl_homing.control_step import stop_count
-from usbl_homing.runner import STATUSES, simulate, verdict
+from usbl_homing.control.step import stop_count
+from usbl_homing.engine.runner import STATUSES, simulate, verdict
 from usbl_homing.scenario import load_scenario, preset_text
-from usbl_homing.simulation import BELIEVED_INSIDE, NOT_FINITE, RUNNING, TIME_OUT
+from usbl_homing.engine.simulation import BELIEVED_INSIDE, NOT_FINITE, RUNNING, TIME_OUT
 
 
 def user_vehicle_confirm10():
@@ -139,7 +139,7 @@ def test_the_step_api_driving_an_independent_plant_follows_appendix_e():
         dx, _ = plant_rate(x, cmd.tau, veh)
         return np.concatenate([dx, dstate[0:3]]), cmd.z
 
-    from usbl_homing.runner import initial_state
+    from usbl_homing.engine.runner import initial_state
     x0 = initial_state(sc)[0:13]
     first = Measurement.from_fix(
         plant_rate(x0, np.zeros(4), veh)[1].T @ (target - x0[0:3]), x0[7:10], x0[10:13], x0[3:7])

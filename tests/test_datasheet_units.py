@@ -7,11 +7,11 @@ import tomllib
 import numpy as np
 import pytest
 
-from usbl_homing.runner import loop_config
+from usbl_homing.engine.runner import loop_config
 from usbl_homing.scenario import (ARRAY_PRESET_GEOMETRY, ScenarioError, load_scenario,
                                   preset_text)
-from usbl_homing.sensors import usbl_fix
-from usbl_homing.usbl import ARRAY_PRESETS
+from usbl_homing.sensing.sensors import usbl_fix
+from usbl_homing.model.usbl import ARRAY_PRESETS
 
 
 def paper3(**usbl):

@@ -15,13 +15,13 @@ from scipy.interpolate import CubicSpline
 from test_known_current import deviation_from_appendix_e
 from test_time_varying_current import series_text
 from usbl_homing import checks
-from usbl_homing.homing import reference_velocity
-from usbl_homing.observer import observer_step
+from usbl_homing.control.homing import reference_velocity
+from usbl_homing.control.observer import observer_step
 from usbl_homing.rotations import rotmat_from_euler_zyx
-from usbl_homing.runner import simulate
+from usbl_homing.engine.runner import simulate
 from usbl_homing.scenario import ScenarioError, load_scenario, preset_text
-from usbl_homing.simulation import current_at, current_pieces
-from usbl_homing.vehicle import ParameterError
+from usbl_homing.engine.simulation import current_at, current_pieces
+from usbl_homing.model.vehicle import ParameterError
 
 
 def source(name, **edits):
@@ -99,8 +99,8 @@ def test_d20_near_the_limit_keeps_appendix_e():
 
 def test_step_api_checks_d20_against_r1():
     from usbl_homing.controller import HomingController, Measurement
-    from usbl_homing.runner import loop_config
-    from usbl_homing.usbl import measure
+    from usbl_homing.engine.runner import loop_config
+    from usbl_homing.model.usbl import measure
     sc = load_scenario("paper-2-known")
     e = np.array([300.0, 200.0, 100.0])
     d = e / np.linalg.norm(e)
@@ -387,8 +387,8 @@ def step_api_deviation(T, t_end):
     from scipy.integrate import solve_ivp
     from test_known_current import appendix_e_rhs
     from usbl_homing.controller import HomingController, Measurement
-    from usbl_homing.runner import initial_state, loop_config
-    from usbl_homing.usbl import measure
+    from usbl_homing.engine.runner import initial_state, loop_config
+    from usbl_homing.model.usbl import measure
     sc = load_scenario("paper-1")
     assert sc.vehicle.weight_N == sc.vehicle.buoyancy_N
     cfg = loop_config(sc)

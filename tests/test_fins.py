@@ -8,9 +8,9 @@ import tomllib
 import numpy as np
 import pytest
 
-from usbl_homing.plant_full import (ACT_FINS, FIN_NAMES, allocate, applied_for_log, move_fins,
+from usbl_homing.model.plant_full import (ACT_FINS, FIN_NAMES, allocate, applied_for_log, move_fins,
                                     preset_full_model)
-from usbl_homing.runner import simulate
+from usbl_homing.engine.runner import simulate
 from usbl_homing.scenario import ScenarioError, load_scenario, preset_text
 
 REMUS_N_DR, REMUS_M_DS, REMUS_Y_DR, REMUS_Z_DS = -6.15, -6.15, 9.64, -9.64  # Prestero C.10

@@ -17,12 +17,12 @@ import pytest
 from scipy.integrate import quad
 from scipy.optimize import fsolve
 
-from usbl_homing.plant_full import (N_SCRATCH, full_derivative, full_model_from_table,
+from usbl_homing.model.plant_full import (N_SCRATCH, full_derivative, full_model_from_table,
                                     preset_full_model, rk4_full_inplace)
-from usbl_homing.runner import simulate
+from usbl_homing.engine.runner import simulate
 from usbl_homing.scenario import ScenarioError, load_scenario, preset_text
-from usbl_homing.simulation import COLUMNS
-from usbl_homing.vehicle import ParameterError, Vehicle, plant_derivative
+from usbl_homing.engine.simulation import COLUMNS
+from usbl_homing.model.vehicle import ParameterError, Vehicle, plant_derivative
 
 # ---- Healey & Lienard via MSS npsauv.m (primed), rho = 1025, L = 5.3
 RHO, L = 1025.0, 5.3

@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from usbl_homing.cli import main
-from usbl_homing.runner import STATUSES
+from usbl_homing.engine.runner import STATUSES
 from usbl_homing.scenario import FIELDS, ScenarioError, load_scenario, preset_text, scenario_presets
 
 PRESETS = scenario_presets()
@@ -201,7 +201,7 @@ def _campaign_args(src, out):
 
 @pytest.fixture(scope="module")
 def finished_campaign(tmp_path_factory):
-    from usbl_homing.output import read_csv_table
+    from usbl_homing.io.output import read_csv_table
 
     tmp = tmp_path_factory.mktemp("fuzz-campaign")
     src = tmp / "mc.toml"
@@ -260,7 +260,7 @@ def test_resume_of_a_tampered_table_refuses_or_completes_the_campaign(
     edits only moved, removed or repeated whole lines, exactly the uninterrupted rows)."""
     import shutil
 
-    from usbl_homing.output import read_csv_table
+    from usbl_homing.io.output import read_csv_table
 
     src, camp, rows = finished_campaign
     out = tmp_path_factory.mktemp("fuzz-resume") / "c"
@@ -302,9 +302,9 @@ user_files = st.lists(st.tuples(
 @pytest.fixture(scope="module")
 def recorded_bag(tmp_path_factory):
     pytest.importorskip("rosbags")
-    from usbl_homing.interop.rosbag import export_rosbag2
-    from usbl_homing.output import write_run
-    from usbl_homing.runner import simulate
+    from usbl_homing.io.interop.rosbag import export_rosbag2
+    from usbl_homing.io.output import write_run
+    from usbl_homing.engine.runner import simulate
 
     tmp = tmp_path_factory.mktemp("fuzz-bag")
     write_run(tmp / "run", simulate(load_scenario("close-range")), plots=False)
@@ -361,8 +361,8 @@ def test_compare_and_replay_never_touch_a_users_files(recorded_bag, tmp_path_fac
 
 @pytest.fixture(scope="module")
 def run_to_export(tmp_path_factory):
-    from usbl_homing.output import write_run
-    from usbl_homing.runner import simulate
+    from usbl_homing.io.output import write_run
+    from usbl_homing.engine.runner import simulate
 
     tmp = tmp_path_factory.mktemp("fuzz-export")
     write_run(tmp / "run", simulate(load_scenario("close-range")), plots=False)
@@ -382,8 +382,8 @@ def test_export_of_a_damaged_run_refuses_in_one_line_or_exports_it(
     pytest.importorskip("rosbags")
     import shutil
 
-    from usbl_homing.interop.rosbag import read_messages
-    from usbl_homing.output import read_csv
+    from usbl_homing.io.interop.rosbag import read_messages
+    from usbl_homing.io.output import read_csv
 
     root = tmp_path_factory.mktemp("fuzz-exp")
     d = root / "run"

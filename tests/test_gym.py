@@ -11,7 +11,7 @@ gymnasium = pytest.importorskip("gymnasium")
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 from usbl_homing.gym import ENV_ID, HomingEnv, LawPolicy  # noqa: E402
-from usbl_homing.runner import simulate  # noqa: E402
+from usbl_homing.engine.runner import simulate  # noqa: E402
 from usbl_homing.scenario import load_scenario  # noqa: E402
 
 

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usbl_homing.campaign import run_campaign, run_seed
+from usbl_homing.campaigns.campaign import run_campaign, run_seed
 from usbl_homing.cli import main
-from usbl_homing.output import read_csv_table
+from usbl_homing.io.output import read_csv_table
 from usbl_homing.scenario import (FIELD, FIELDS, ScenarioError, load_scenario, preset_text,
                                   reference_markdown)
 
@@ -139,7 +139,7 @@ def test_drawn_current_uses_the_current_stop_radius_and_keeps_the_vertical_part(
     assert sc.stop_radius == pytest.approx(sc.vehicle.r_min(2.0, with_current=True))
     d = data("monte-carlo")
     d["current"]["velocity_ned_mps"] = [0.0, 0.0, 0.3]
-    from usbl_homing.runner import draw_random
+    from usbl_homing.engine.runner import draw_random
     drawn_sc, drawn = draw_random(load_scenario(d), np.random.default_rng(1))
     assert drawn_sc.current_ned[2] == 0.3
     assert np.hypot(*drawn_sc.current_ned[:2]) == pytest.approx(drawn["current_speed_mps"][0])
@@ -153,7 +153,7 @@ def test_polar_start_relative_to_the_target():
     d["random"]["start_range_m"] = {"uniform": [300.0, 300.0]}
     d["random"]["start_bearing_deg"] = {"uniform": [0.0, 360.0]}
     d["random"]["start_elevation_deg"] = {"uniform": [-10.0, 10.0]}
-    from usbl_homing.runner import draw_random
+    from usbl_homing.engine.runner import draw_random
     sc = load_scenario(d)
     rng = np.random.default_rng(4)
     for _ in range(20):
@@ -194,7 +194,7 @@ def test_rerun_replaces_every_file_and_refuses_foreign_dirs(tmp_path, capsys):
 
 
 def test_a_crash_while_writing_leaves_the_previous_run(tmp_path, monkeypatch):
-    import usbl_homing.output as output
+    import usbl_homing.io.output as output
     out = tmp_path / "r"
     assert main(["run", "close-range", "--out", str(out), "--no-plots"]) == 0
     before = (out / "run.csv").read_bytes()
@@ -204,7 +204,7 @@ def test_a_crash_while_writing_leaves_the_previous_run(tmp_path, monkeypatch):
 
     monkeypatch.setattr(output, "write_json", boom)
     with pytest.raises(OSError):
-        output.write_run(out, __import__("usbl_homing.runner", fromlist=["x"]).simulate(
+        output.write_run(out, __import__("usbl_homing.engine.runner", fromlist=["x"]).simulate(
             load_scenario("close-range")), plots=False)
     assert (out / "run.csv").read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]  # no temporary left
@@ -326,7 +326,7 @@ def test_log_period_inf_refused(capsys, tmp_path):
 
 
 def test_npz_log_is_the_csv_log_exactly(tmp_path):
-    from usbl_homing.output import read_run
+    from usbl_homing.io.output import read_run
     assert main(["run", "close-range", "--out", str(tmp_path / "c"), "--no-plots"]) == 0
     assert main(["run", "close-range", "--out", str(tmp_path / "n"), "--no-plots",
                  "--log-format", "npz"]) == 0
@@ -373,7 +373,7 @@ def test_a_scheduler_that_never_answers_is_a_clear_error_after_a_timeout(tmp_pat
 
 def test_a_chunk_lost_on_the_cluster_stops_the_campaign_with_its_rows(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
-    import usbl_homing.campaign as campaign
+    import usbl_homing.campaigns.campaign as campaign
     original = campaign.run_chunk
 
     def flaky(source, items, keep, log_period):

@@ -8,13 +8,13 @@ import pytest
 
 from conftest import user_loop, variant
 from usbl_homing.controller import HomingController, Measurement
-from usbl_homing.homing import (frame_E, guard_current, homing_law, reference_velocity,
+from usbl_homing.control.homing import (frame_E, guard_current, homing_law, reference_velocity,
                                 reference_velocity_frame_E)
 from usbl_homing.rotations import quat_to_rotmat
-from usbl_homing.runner import initial_state, loop_config, simulate
+from usbl_homing.engine.runner import initial_state, loop_config, simulate
 from usbl_homing.scenario import load_scenario
-from usbl_homing.simulation import law_current, rk4_closed_loop, sense
-from usbl_homing.usbl import measure
+from usbl_homing.engine.simulation import law_current, rk4_closed_loop, sense
+from usbl_homing.model.usbl import measure
 
 
 def random_unit(rng):
@@ -153,7 +153,7 @@ def test_continuous_form_matches_simulator_derivative():
     R = quat_to_rotmat(X[3:7])
     delta, rho_a = measure(R.T @ (sc.target_ned - X[0:3]), cfg.usbl)
     cmd, dstate = ctl.derivative(Measurement(delta, rho_a, X[7:10], X[10:13], X[3:7]))
-    from usbl_homing.simulation import closed_loop_derivative
+    from usbl_homing.engine.simulation import closed_loop_derivative
     dX = closed_loop_derivative(0.0, X, np.array([1.0, 0, 0, 0]), cfg)
     np.testing.assert_allclose(dstate[0:3], dX[13:16], rtol=1e-12, atol=1e-15)
     assert np.linalg.norm(dstate[0:3]) > 0

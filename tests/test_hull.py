@@ -1,4 +1,4 @@
-"""A vehicle from its hull (usbl_homing.hull, `usbl-homing vehicle`): closed forms, Lamb's
+"""A vehicle from its hull (usbl_homing.model.hull, `usbl-homing vehicle`): closed forms, Lamb's
 table, and REMUS 100 against Prestero's (2001) coefficients, which he derived from the same
 geometry (docs/vehicles.md, "A vehicle from its hull")."""
 

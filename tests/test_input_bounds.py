@@ -13,7 +13,7 @@ import pytest
 from usbl_homing.controller import HomingController, Measurement
 from usbl_homing.scenario import (FIELD, Distribution, ScenarioError, load_scenario,
                                   preset_text, vehicle_text)
-from usbl_homing.usbl import ReceiverArray
+from usbl_homing.model.usbl import ReceiverArray
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")  # step, ballast notices
 
@@ -260,7 +260,7 @@ def test_toml_nested_500_deep_is_one_line(tmp_path, nest):
     p = tmp_path / "deep.toml"
     p.write_text(nest + "\n")
     one_line_refusal(p, "nested too deeply")
-    from usbl_homing.campaign import _source_dict  # campaign and compare read it the same way
+    from usbl_homing.campaigns.campaign import _source_dict  # campaign and compare read it the same way
 
     with pytest.raises(ScenarioError, match="nested too deeply"):
         _source_dict(str(p))
@@ -280,7 +280,7 @@ def test_a_vehicle_file_whose_table_is_a_value_is_one_line(tmp_path, table, valu
 
 
 def test_campaign_reads_the_scenario_through_the_loaders_checks(tmp_path):
-    from usbl_homing.campaign import _source_dict
+    from usbl_homing.campaigns.campaign import _source_dict
 
     binary = tmp_path / "bin.toml"
     binary.write_bytes(b"name = 1\n\xff\xfe\x00garbage")
@@ -366,7 +366,7 @@ def test_a_1000_receiver_array_sets_up_without_the_dense_incidence_matrix():
     """1,000 receivers (the documented maximum): B would be 499,500 x 1,000 floats (4 GB);
     the set-up (arrays, direction covariance, the coplanarity and conditioning checks) now
     peaks below 300 MB."""
-    from usbl_homing.sensors import direction_covariance
+    from usbl_homing.sensing.sensors import direction_covariance
 
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(1000, 3))
@@ -406,7 +406,7 @@ def write_bag(path, stamps, fix_values=None):
     IMU, with the header stamps ``stamps[topic]`` (ns); bag times = header stamps."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from usbl_homing.interop.rosbag import _Messages, typestore
+    from usbl_homing.io.interop.rosbag import _Messages, typestore
 
     ts = typestore()
     mk = _Messages(ts)
@@ -442,7 +442,7 @@ def topics_file(tmp_path, fix_type="geometry_msgs/msg/PointStamped", fix_age="10
 @pytest.fixture(scope="module")
 def replay_mod():
     pytest.importorskip("rosbags")
-    from usbl_homing.interop import replay
+    from usbl_homing.io.interop import replay
 
     return replay
 

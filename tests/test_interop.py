@@ -14,10 +14,10 @@ from mcap_ros2.reader import read_ros2_messages  # noqa: E402  (an independent r
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from usbl_homing.cli import main  # noqa: E402
-from usbl_homing.interop.replay import read_topics, replay  # noqa: E402
-from usbl_homing.interop.rosbag import TOPICS, export_rosbag2  # noqa: E402
-from usbl_homing.output import read_csv, write_run  # noqa: E402
-from usbl_homing.runner import simulate  # noqa: E402
+from usbl_homing.io.interop.replay import read_topics, replay  # noqa: E402
+from usbl_homing.io.interop.rosbag import TOPICS, export_rosbag2  # noqa: E402
+from usbl_homing.io.output import read_csv, write_run  # noqa: E402
+from usbl_homing.engine.runner import simulate  # noqa: E402
 from usbl_homing.scenario import ScenarioError  # noqa: E402
 
 from conftest import variant  # noqa: E402
@@ -173,7 +173,7 @@ def _filtered_bag(src, dst, keep):
     """A copy of bag ``src`` with only the messages ``keep(topic, t_seconds)`` accepts."""
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-    from usbl_homing.interop.rosbag import typestore
+    from usbl_homing.io.interop.rosbag import typestore
 
     ts = typestore()
     with Reader(src) as r, Writer(dst, version=8, storage_plugin=StoragePlugin.MCAP) as w:
@@ -267,7 +267,7 @@ def test_cli_export_and_replay(tmp_path, paper1_bag, capsys):
 
 
 def test_campaign_logged_runs_export_one_namespace_each(tmp_path):
-    from usbl_homing.campaign import run_campaign, write_campaign
+    from usbl_homing.campaigns.campaign import run_campaign, write_campaign
 
     text = SAMPLED_PAPER1.replace("t_max_s = 1500.0", "t_max_s = 10.0")
     (tmp_path / "fixed.toml").write_text(text.replace(  # no drawn target, not paper-1's
@@ -303,7 +303,7 @@ def test_campaign_logged_runs_export_one_namespace_each(tmp_path):
 
 
 def test_the_docs_topic_tables_are_the_code_s():
-    from usbl_homing.interop.replay import REPLAY_TOPICS
+    from usbl_homing.io.interop.replay import REPLAY_TOPICS
 
     doc = (ROOT / "docs" / "interop.md").read_text()
     for topic, kind, frame, _ in TOPICS + REPLAY_TOPICS:
@@ -326,8 +326,8 @@ def test_replay_of_bearing_elevation_and_array_frame_fixes_with_a_lever_arm(tmp_
     Both replays add the lever arm back and give the logged commands."""
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-    from usbl_homing.interop.rosbag import _Messages, typestore
-    from usbl_homing.usbl import ReceiverArray
+    from usbl_homing.io.interop.rosbag import _Messages, typestore
+    from usbl_homing.model.usbl import ReceiverArray
 
     mount = np.array([2.5, 0.3, -0.2])
     base = sampled_every_period("paper-1", t_max=30.0)

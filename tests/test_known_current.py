@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from usbl_homing.homing import homing_law
-from usbl_homing.runner import loop_config, simulate
+from usbl_homing.control.homing import homing_law
+from usbl_homing.engine.runner import loop_config, simulate
 from usbl_homing.scenario import CurrentWarning, load_scenario, preset_text
 
 Z_NAMES = ["z1", "z2", "z3_x", "z3_y", "z3_z", "z4_x", "z4_y", "z4_z"]

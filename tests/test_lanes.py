@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from conftest import uncompiled_json
 
-from usbl_homing.campaign import run_batch, run_campaign, run_seed
-from usbl_homing.lanes import LANES
-from usbl_homing.runner import prepare_run, run_prepared, simulate, simulate_batch
+from usbl_homing.campaigns.campaign import run_batch, run_campaign, run_seed
+from usbl_homing.engine.lanes import LANES
+from usbl_homing.engine.runner import prepare_run, run_prepared, simulate, simulate_batch
 from usbl_homing.scenario import load_scenario, preset_text
 
 import tomllib
@@ -128,7 +128,7 @@ def test_uncompiled_engine_runs_and_agrees():
     """NUMBA_DISABLE_JIT=1 (debugging) runs the same engine in plain Python; IEEE arithmetic
     in the same order gives the compiled result."""
     code = ("import dataclasses, json, sys; from usbl_homing.scenario import load_scenario;"
-            "from usbl_homing.runner import simulate_batch;"
+            "from usbl_homing.engine.runner import simulate_batch;"
             "sc = dataclasses.replace(load_scenario('paper-3'), t_max=3.0);"
             "t = simulate_batch(sc, [1, 2]);"
             "print(json.dumps([x.final_state.tolist() for x in t]))")
@@ -154,8 +154,8 @@ def test_set_up_runs_uncompiled_with_the_compiled_arithmetic():
     (runner._plain, so a fresh environment does not compile them): the initial fix equals the
     compiled functions' result bit for bit, over random starts of several scenarios."""
     from usbl_homing.rotations import matTvec, rotmat_from_euler_zyx
-    from usbl_homing.runner import _plain
-    from usbl_homing.usbl import estimate_position, measure
+    from usbl_homing.engine.runner import _plain
+    from usbl_homing.model.usbl import estimate_position, measure
 
     for name in ("paper-1", "paper-3", "monte-carlo", "current-heavy"):
         sc0 = load_scenario(name)
@@ -175,7 +175,7 @@ def test_set_up_from_many_threads_at_once():
     and every thread's initial state equals the serial one."""
     from concurrent.futures import ThreadPoolExecutor
 
-    import usbl_homing.runner as runner
+    import usbl_homing.engine.runner as runner
 
     sc = load_scenario("monte-carlo")
     seeds = [run_seed(8, k) for k in range(16)]

@@ -10,8 +10,8 @@ from scipy.spatial.transform import Rotation
 
 from usbl_homing import navigation as nav
 from usbl_homing.rotations import skew
-from usbl_homing.sensors import direction_covariance
-from usbl_homing.usbl import ReceiverArray, hemisphere17, measure
+from usbl_homing.sensing.sensors import direction_covariance
+from usbl_homing.model.usbl import ReceiverArray, hemisphere17, measure
 
 ARRAY = ReceiverArray(hemisphere17(0.2))
 SIG_V, SIG_W, SIG_T, SIG_R = 0.01, np.deg2rad(0.1), 1e-6, 1.5  # paper-3's sensors
@@ -372,7 +372,7 @@ def test_a_lever_arm_is_handled(mode, model):
     package makes them (usbl.measure from the body-frame position, then eqs. 4 and 24 with
     the lever arm) bring both filters to the truth within 5 cm (the tight filter told the
     array sits at the origin ends 1.29 m off: a scratch run)."""
-    from usbl_homing.usbl import estimate_position, times_of_arrival
+    from usbl_homing.model.usbl import estimate_position, times_of_arrival
     arr = ReceiverArray(hemisphere17(0.2), mount_m=[1.2, 0.0, 0.3], measurement_model=model)
     ua = arr.arrays()
     X, U = _ned_truth(300, T, seed=9)

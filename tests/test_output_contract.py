@@ -19,7 +19,7 @@ import pytest
 
 from usbl_homing.cli import main
 MANIFEST = ".usbl-homing-manifest.json"  # (outdir.MANIFEST)
-from usbl_homing.output import read_csv_table
+from usbl_homing.io.output import read_csv_table
 from usbl_homing.scenario import load_scenario, preset_text, vehicle_text
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -151,7 +151,7 @@ def test_sigterm_during_run_writes_the_partial_run(tmp_path, monkeypatch):
     nothing written). The signal is sent to this process once the simulation has begun."""
     import threading
 
-    import usbl_homing.runner as runner
+    import usbl_homing.engine.runner as runner
 
     started = threading.Event()
     real = runner.simulate
@@ -190,7 +190,7 @@ def test_sigterm_during_run_writes_the_partial_run(tmp_path, monkeypatch):
 # ---------------------------------------------------------------- 23: the place, first
 
 def test_a_place_under_a_file_is_refused_before_the_run(tmp_path, capsys, monkeypatch):
-    import usbl_homing.runner as runner
+    import usbl_homing.engine.runner as runner
 
     calls = []
     real = runner.simulate
@@ -204,7 +204,7 @@ def test_a_place_under_a_file_is_refused_before_the_run(tmp_path, capsys, monkey
 
 
 def test_an_unwritable_place_is_refused_before_the_run(tmp_path, capsys, monkeypatch):
-    import usbl_homing.runner as runner
+    import usbl_homing.engine.runner as runner
 
     calls = []
     real = runner.simulate
@@ -233,8 +233,8 @@ def _mkdir_fails(p):
 
 
 def test_a_full_disk_is_refused_before_the_run(tmp_path, capsys, monkeypatch):
-    import usbl_homing.outdir as outdir
-    import usbl_homing.runner as runner
+    import usbl_homing.io.outdir as outdir
+    import usbl_homing.engine.runner as runner
 
     calls = []
     real = runner.simulate
@@ -249,7 +249,7 @@ def test_a_full_disk_is_refused_before_the_run(tmp_path, capsys, monkeypatch):
 
 
 def test_a_write_that_fails_midway_names_out_and_leaves_nothing(tmp_path, capsys, monkeypatch):
-    import usbl_homing.output as output
+    import usbl_homing.io.output as output
 
     def full(path, traj, engine="auto"):
         raise OSError(28, "No space left on device", str(path))
@@ -349,8 +349,8 @@ def _scenario_with_vehicle_file(tmp_path):
 
 def test_campaign_and_compare_read_the_vehicle_file_beside_the_scenario(tmp_path,
                                                                          monkeypatch):
-    from usbl_homing.campaign import run_campaign
-    from usbl_homing.compare import run_compare
+    from usbl_homing.campaigns.campaign import run_campaign
+    from usbl_homing.campaigns.compare import run_compare
 
     src, work = _scenario_with_vehicle_file(tmp_path)
     want = load_scenario(src).r_min  # a path: vehicle.file beside it
@@ -368,7 +368,7 @@ def test_a_dask_worker_flies_the_campaigns_vehicle_whatever_its_directory(tmp_pa
                                                                           monkeypatch):
     """What a worker receives (run_chunk's arguments) carries the vehicle file's text: a
     worker in a directory holding another file of that name flies the campaign's."""
-    from usbl_homing.campaign import run_chunk, run_seed, scenario_input
+    from usbl_homing.campaigns.campaign import run_chunk, run_seed, scenario_input
 
     src, work = _scenario_with_vehicle_file(tmp_path)
     inp = scenario_input(str(src))
@@ -382,9 +382,9 @@ def test_a_dask_worker_flies_the_campaigns_vehicle_whatever_its_directory(tmp_pa
 @pytest.fixture(scope="module")
 def bag(tmp_path_factory):
     pytest.importorskip("rosbags")
-    from usbl_homing.interop.rosbag import export_rosbag2
-    from usbl_homing.output import write_run
-    from usbl_homing.runner import simulate
+    from usbl_homing.io.interop.rosbag import export_rosbag2
+    from usbl_homing.io.output import write_run
+    from usbl_homing.engine.runner import simulate
 
     tmp = tmp_path_factory.mktemp("bag")
     sc = load_scenario("paper-1")
@@ -414,7 +414,7 @@ def test_replay_rewrites_its_own_output_and_refuses_a_file_before_replaying(
     assert main(replay_args(bag, out)) == 0
     assert main(replay_args(bag, out)) == 0  # its own files: replaced whole
     assert (out / "replay_bag").is_dir() and (out / MANIFEST).is_file()
-    import usbl_homing.interop.replay as replay
+    import usbl_homing.io.interop.replay as replay
 
     calls = []
     real = replay.replay
@@ -430,8 +430,8 @@ def test_replay_rewrites_its_own_output_and_refuses_a_file_before_replaying(
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    from usbl_homing.output import write_run
-    from usbl_homing.runner import simulate
+    from usbl_homing.io.output import write_run
+    from usbl_homing.engine.runner import simulate
 
     tmp = tmp_path_factory.mktemp("run")
     write_run(tmp / "run", simulate(load_scenario("close-range")), plots=False)
@@ -490,7 +490,7 @@ def test_export_of_a_campaign_with_a_stray_or_damaged_file_is_one_line(tmp_path,
 
 def test_export_reads_a_run_written_as_npz(tmp_path):
     pytest.importorskip("rosbags")
-    from usbl_homing.interop.rosbag import read_messages
+    from usbl_homing.io.interop.rosbag import read_messages
 
     assert main(["run", "close-range", "--out", str(tmp_path / "n"), "--no-plots",
                  "--log-format", "npz"]) == 0

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from usbl_homing import output
-from usbl_homing.output import (CSV_READERS, CSV_WRITERS, csv_reader, csv_writer, read_csv,
+from usbl_homing.io.output import (CSV_READERS, CSV_WRITERS, csv_reader, csv_writer, read_csv,
                                 read_run, write_csv, write_npz)
-from usbl_homing.runner import simulate
+from usbl_homing.engine.runner import simulate
 from usbl_homing.scenario import load_scenario
-from usbl_homing.simulation import COLUMNS
+from usbl_homing.engine.simulation import COLUMNS
 
 N_COLUMNS = len(COLUMNS)
 
@@ -181,7 +181,7 @@ def test_the_compiled_writer_runs_uncompiled_for_debugging(tmp_path):
     code = (
         "import sys; sys.path.insert(0, sys.argv[1]); import numpy as np\n"
         "from test_output_csv import hard_log, N_COLUMNS\n"
-        "from usbl_homing.output import csv_writer, write_csv\n"
+        "from usbl_homing.io.output import csv_writer, write_csv\n"
         "x = hard_log(60); write_csv(sys.argv[2], x, engine='numba')\n"
         "row = ','.join(['%.17g'] * N_COLUMNS)\n"
         "assert open(sys.argv[2]).read().splitlines()[1:] == [row % tuple(r) for r in x.tolist()]\n"

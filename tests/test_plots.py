@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from usbl_homing import plots
-from usbl_homing.campaign import run_campaign
-from usbl_homing.report import drawn_conditions, run_status
-from usbl_homing.runner import simulate
+from usbl_homing.campaigns.campaign import run_campaign
+from usbl_homing.io.report import drawn_conditions, run_status
+from usbl_homing.engine.runner import simulate
 from usbl_homing.scenario import load_scenario, preset_text
 
 CHANNELS = ("tau_u", "tau_p", "tau_q", "tau_r")
@@ -349,8 +349,8 @@ def test_conditions_of_polar_starts_match_the_drawn_positions():
     polar columns equal those from the start position the run actually used."""
     import tomllib
 
-    from usbl_homing.campaign import flatten
-    from usbl_homing.runner import draw_random
+    from usbl_homing.campaigns.campaign import flatten
+    from usbl_homing.engine.runner import draw_random
 
     d = tomllib.loads(preset_text("monte-carlo"))
     d["random"].pop("initial_position_ned_m")

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from usbl_homing.cli import main
-from usbl_homing.homing import homing_law
+from usbl_homing.control.homing import homing_law
 from usbl_homing.rotations import euler_zyx_from_rotmat, quat_to_rotmat, rotmat_from_euler_zyx
-from usbl_homing.runner import initial_state, loop_config, simulate
+from usbl_homing.engine.runner import initial_state, loop_config, simulate
 from usbl_homing.scenario import load_scenario, preset_text
-from usbl_homing.sensors import direction_covariance, gate_accepts, onboard_measurements
-from usbl_homing.sensors import usbl_fix as _usbl_fix
+from usbl_homing.sensing.sensors import direction_covariance, gate_accepts, onboard_measurements
+from usbl_homing.sensing.sensors import usbl_fix as _usbl_fix
 
 
 def usbl_fix(X, rho_ping, cfg, rng):
@@ -21,8 +21,8 @@ def usbl_fix(X, rho_ping, cfg, rng):
 
 def gate(e, e_pred, cfg):
     return gate_accepts(e, e_pred, cfg.sensors, cfg.usbl.sound_speed)
-from usbl_homing.usbl import ReceiverArray, hemisphere17, sharp17
-from usbl_homing.vehicle import linear_acceleration
+from usbl_homing.model.usbl import ReceiverArray, hemisphere17, sharp17
+from usbl_homing.model.vehicle import linear_acceleration
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ import pytest
 from scipy.stats import binomtest
 
 from usbl_homing import report
-from usbl_homing.campaign import run_campaign, write_campaign
+from usbl_homing.campaigns.campaign import run_campaign, write_campaign
 from usbl_homing.scenario import preset_text
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")

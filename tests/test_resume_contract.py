@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from usbl_homing.campaign import run_campaign
+from usbl_homing.campaigns.campaign import run_campaign
 from usbl_homing.cli import main
-from usbl_homing.output import read_csv_table
+from usbl_homing.io.output import read_csv_table
 from usbl_homing.scenario import preset_text, vehicle_text
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -235,7 +235,7 @@ def test_a_line_cut_by_a_kill_is_still_dropped_and_rerun(finished, tmp_path):
 
 def test_a_dask_campaign_stops_when_every_worker_is_gone(tmp_path):
     distributed = pytest.importorskip("distributed")
-    from usbl_homing.campaign import CampaignStopped
+    from usbl_homing.campaigns.campaign import CampaignStopped
 
     src = tmp_path / "mc.toml"
     src.write_text(short_mc(300.0))

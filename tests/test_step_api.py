@@ -11,9 +11,9 @@ import pytest
 from usbl_homing.controller import (HomingController, Measurement,
                                     direction_from_bearing_elevation)
 from usbl_homing.rotations import quat_to_rotmat
-from usbl_homing.runner import loop_config, simulate
+from usbl_homing.engine.runner import loop_config, simulate
 from usbl_homing.scenario import load_scenario
-from usbl_homing.usbl import ReceiverArray, estimate_position
+from usbl_homing.model.usbl import ReceiverArray, estimate_position
 
 from conftest import user_loop, variant
 
@@ -274,7 +274,7 @@ def test_own_loop_with_sparse_fixes_matches_simulator_ping_period():
 
 def test_to_pandas_has_every_column_and_names_the_extra_when_pandas_is_missing(monkeypatch):
     pd = pytest.importorskip("pandas")
-    from usbl_homing.simulation import COLUMNS
+    from usbl_homing.engine.simulation import COLUMNS
 
     sc = dataclasses.replace(load_scenario("paper-1"), t_max=5.0)
     traj = simulate(sc)

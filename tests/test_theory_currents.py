@@ -12,11 +12,11 @@ from scipy.linalg import expm
 from conftest import Z_COLUMNS, variant
 from test_theory_no_current import appendix_e_solution
 from usbl_homing.controller import CurrentObserver
-from usbl_homing.observer import error_system_matrix, observer_derivative
+from usbl_homing.control.observer import error_system_matrix, observer_derivative
 from usbl_homing.rotations import quat_to_rotmat
-from usbl_homing.runner import loop_config, simulate
+from usbl_homing.engine.runner import loop_config, simulate
 from usbl_homing.scenario import CurrentWarning, ScenarioError, load_scenario, preset_text
-from usbl_homing.vehicle import plant_derivative
+from usbl_homing.model.vehicle import plant_derivative
 
 
 @pytest.fixture(scope="module")
@@ -214,7 +214,7 @@ def test_series_current_is_interpolated_and_checked():
     import tomllib
     sc = load_scenario(tomllib.loads(text))
     cfg = loop_config(sc)
-    from usbl_homing.simulation import current_at
+    from usbl_homing.engine.simulation import current_at
     v, vdot, _ = current_at(150.0, cfg.current_table)
     np.testing.assert_allclose(v, [0.15, -0.25, 0.25])
     np.testing.assert_allclose(vdot, [0.003, 0.005, -0.005])

@@ -5,8 +5,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from conftest import Z_COLUMNS, variant
-from usbl_homing.homing import error_dynamics
-from usbl_homing.runner import gain_arrays, simulate
+from usbl_homing.control.homing import error_dynamics
+from usbl_homing.engine.runner import gain_arrays, simulate
 from usbl_homing.scenario import load_scenario
 
 

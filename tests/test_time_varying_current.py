@@ -12,9 +12,9 @@ from scipy.interpolate import CubicSpline
 
 from conftest import user_loop
 from test_known_current import Z_NAMES, appendix_e_rhs, deviation_from_appendix_e
-from usbl_homing.runner import loop_config, simulate
+from usbl_homing.engine.runner import loop_config, simulate
 from usbl_homing.scenario import ScenarioError, load_scenario, preset_text
-from usbl_homing.simulation import current_at, current_pieces
+from usbl_homing.engine.simulation import current_at, current_pieces
 
 # Irregular knots; the spline reaches |v_c| = 1.19 m/s (0.59 V_d) and |v̇_c| = 0.0099 m/s².
 TIMES = [0.0, 37.0, 96.0, 138.0, 223.0, 276.0, 350.0, 445.0]
@@ -96,10 +96,10 @@ def test_cubic_known_current_in_the_step_api_is_the_simulator():
     """HomingController.derivative fed the current and its two NED rates gives the
     simulator's command at the same state."""
     from usbl_homing.controller import HomingController, Measurement
-    from usbl_homing.runner import initial_state
-    from usbl_homing.simulation import evaluate
+    from usbl_homing.engine.runner import initial_state
+    from usbl_homing.engine.simulation import evaluate
     from usbl_homing.rotations import quat_to_rotmat
-    from usbl_homing.usbl import measure
+    from usbl_homing.model.usbl import measure
     sc = load_scenario(tomllib.loads(series_text("paper-2-known")))
     cfg = loop_config(sc)
     X = initial_state(sc, cfg)
@@ -241,7 +241,7 @@ def test_gauss_markov_cubic_known_current_follows_appendix_e():
 def test_plant_step_mean_is_the_exact_integral_of_a_cubic(rng):
     """Sampled mode: the current enters ṗ additively; RK4's weighted mean (Simpson) of a cubic
     over a step inside one spline segment is its exact mean."""
-    from usbl_homing.simulation import current_step_mean
+    from usbl_homing.engine.simulation import current_step_mean
     table = current_pieces(np.column_stack([TIMES, VELOCITIES]), "cubic")
     out = np.empty(3)
     for t in rng.uniform(0.0, 440.0, 100):
@@ -255,8 +255,8 @@ def test_plant_step_mean_is_the_exact_integral_of_a_cubic(rng):
 
 def test_step_api_refuses_a_bad_current_rate():
     from usbl_homing.controller import HomingController, Measurement
-    from usbl_homing.usbl import measure
-    from usbl_homing.vehicle import ParameterError
+    from usbl_homing.model.usbl import measure
+    from usbl_homing.model.vehicle import ParameterError
     sc = load_scenario("paper-2-known")
     ctl = HomingController.from_scenario(sc)
     e = np.array([300.0, 200.0, 100.0])

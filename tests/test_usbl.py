@@ -1,13 +1,13 @@
-"""Tests of usbl_homing.usbl: TDOA of eq. (3), the estimator (4)/(24), the spherical-wave
+"""Tests of usbl_homing.model.usbl: TDOA of eq. (3), the estimator (4)/(24), the spherical-wave
 error bound, array presets and validation."""
 
 import numpy as np
 import pytest
 import scipy.linalg
 
-from usbl_homing.usbl import (ReceiverArray, estimate_position, hemisphere17, measure,
+from usbl_homing.model.usbl import (ReceiverArray, estimate_position, hemisphere17, measure,
                               tdoa_plane_wave, tetrahedron4, times_of_arrival)
-from usbl_homing.vehicle import ParameterError
+from usbl_homing.model.vehicle import ParameterError
 
 N_CASES = 200
 V_S = 1500.0
@@ -291,7 +291,7 @@ def test_fix_from_arrival_times_equals_the_136_pair_estimator(model):
     wave: G B T d, ``test_plane_wave_map_is_eqs_3_and_4_composed``) against eq. (4) on the
     136 TDOA pairs, Δ = B t: the same fix up to rounding, over random geometries with a
     lever arm; and nothing but the scratch times is written."""
-    from usbl_homing.usbl import fix_from_geometry
+    from usbl_homing.model.usbl import fix_from_geometry
     rng = np.random.default_rng(31)
     arr = ReceiverArray(hemisphere17(0.25), np.array([1.2, 0.05, -0.1]), V_S, model).arrays()
     times = np.empty(17)

@@ -1,4 +1,4 @@
-"""Tests of usbl_homing.vehicle: eq. (2)/(17), energy dissipation, closed-form surge decay,
+"""Tests of usbl_homing.model.vehicle: eq. (2)/(17), energy dissipation, closed-form surge decay,
 restoring terms (NOTES.md sign conventions, checked against Fossen's closed-form g(eta)),
 parameter validation and R_min of (14), (23), (81)."""
 
@@ -7,8 +7,8 @@ import pytest
 from scipy.integrate import quad
 from scipy.spatial.transform import Rotation
 
-from usbl_homing.simulation import rk4_plant
-from usbl_homing.vehicle import (N_PLANT, ParameterError, Vehicle, angular_acceleration,
+from usbl_homing.engine.simulation import rk4_plant
+from usbl_homing.model.vehicle import (N_PLANT, ParameterError, Vehicle, angular_acceleration,
                                  kinetic_energy, linear_acceleration, plant_derivative)
 
 N_CASES = 200

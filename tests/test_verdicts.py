@@ -17,7 +17,7 @@ from scipy.optimize import brentq
 
 from usbl_homing.checks import RK4_LIMIT, GeometryWarning, StepWarning, steady_vertical_speed
 from usbl_homing.cli import main
-from usbl_homing.runner import EXIT_CODES, simulate
+from usbl_homing.engine.runner import EXIT_CODES, simulate
 from usbl_homing.scenario import Gains, ScenarioError, load_scenario, preset_text
 
 
@@ -185,7 +185,7 @@ def test_interrupted_run_returns_what_was_done(tmp_path):
 def test_slices_are_bit_identical_to_one_pass(monkeypatch):
     """The kernel runs in slices of a few thousand steps; the result cannot depend on where
     they fall (compare with one slice for the whole run)."""
-    import usbl_homing.runner as runner
+    import usbl_homing.engine.runner as runner
     sc = load_scenario("paper-3")
     a = simulate(sc, seed=3)
     monkeypatch.setattr(runner, "FIRST_SLICE_STEPS", 10 ** 7)

@@ -8,9 +8,14 @@ stays cheap."""
 __all__ = ["load_scenario", "simulate", "Trajectory", "run_campaign", "HomingController",
            "Measurement", "CurrentObserver", "ScenarioError"]
 
-_WHERE = {"load_scenario": "scenario", "ScenarioError": "scenario", "simulate": "runner",
-          "Trajectory": "runner", "run_campaign": "campaign", "HomingController": "controller",
-          "Measurement": "controller", "CurrentObserver": "controller"}
+from . import _moved
+
+_moved.install()  # the modules' old import paths (before the folders) still work, with a warning
+
+_WHERE = {"load_scenario": "scenario", "ScenarioError": "scenario", "simulate": "engine.runner",
+          "Trajectory": "engine.runner", "run_campaign": "campaigns.campaign",
+          "HomingController": "controller", "Measurement": "controller",
+          "CurrentObserver": "controller"}
 
 
 def __getattr__(name):

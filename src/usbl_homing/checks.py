@@ -17,6 +17,9 @@ import warnings
 
 import numpy as np
 
+from .core.errors import ScenarioError
+from .core.layouts import COLUMNS
+
 RK4_LIMIT = 2.785  # |λ dt| at the edge of RK4's stability region on the negative real axis
 ACCURACY = 0.5  # |λ dt| above which RK4 errs by more than ~4e-4 per step (warned)
 TOL = 1e-12  # |R| or a spectral radius up to 1 + TOL counts as stable (rounding)
@@ -222,7 +225,6 @@ def _fmt_eig(lam):
 
 def check_steps(sc):
     """Refuse a step outside a stability region; warn where accuracy suffers."""
-    from .scenario import ScenarioError
 
     for name, lam, kind in continuous_modes(sc):
         if kind != "law" or sc.mode == "continuous":
@@ -267,7 +269,6 @@ def sampled_radii(sc, T):
 
 
 def check_sampled(sc):
-    from .scenario import ScenarioError
 
     T = sc.control_period
     for name, r in sampled_radii(sc, T).items():
@@ -342,7 +343,7 @@ def check_geometry(sc):
     s = sc.array.singular_values  # of H_R
     cond = s[0] / s[-1]
     if cond > 100.0:
-        from .sensors import direction_covariance
+        from .sensing.sensors import direction_covariance
 
         sigma = sc.realism.toa_sigma
         noise = np.sqrt(np.max(np.linalg.eigvalsh(direction_covariance(sc.array, sigma))))
@@ -356,7 +357,6 @@ def check_geometry(sc):
 def check_start(sc, start, drawn=False):
     """A start that leaves nothing to do, or a stop radius (or R_min) that swallows it.
     ``drawn``: the start (or target) came from the [random] table."""
-    from .scenario import ScenarioError
 
     if drawn and start <= max(sc.stop_radius, sc.r_min):
         raise ScenarioError(
@@ -414,8 +414,6 @@ MAX_STEPS = 1e10
 
 def check_log_size(sc):
     """The run's log and step count, estimated before anything is allocated."""
-    from .scenario import ScenarioError
-    from .simulation import COLUMNS
 
     steps = sc.t_max / sc.dt
     if steps > MAX_STEPS:

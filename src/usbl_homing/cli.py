@@ -9,7 +9,7 @@ import re
 import sys
 from contextlib import contextmanager
 
-from .interop import commands as _interop  # argparse only; its commands import lazily
+from .io.interop import commands as _interop
 
 
 class _Parser(argparse.ArgumentParser):
@@ -285,8 +285,8 @@ def _cmd_scenarios():
 def _cmd_run(args):
     import signal
 
-    from .output import check_out_dir, estimated_run_bytes, write_run
-    from .runner import StopOnSignals, simulate
+    from .io.output import check_out_dir, estimated_run_bytes, write_run
+    from .engine.runner import StopOnSignals, simulate
 
     sc = load_scenario(args.scenario)
     log_format = getattr(args, "log_format", "csv")
@@ -316,7 +316,7 @@ def _cmd_paper(args):
     import json
     from pathlib import Path
 
-    from .output import check_out_dir
+    from .io.output import check_out_dir
 
     out = Path(args.out)
     for name in PAPER:
@@ -438,7 +438,7 @@ def run_line(name, s):
 
 
 def _cmd_campaign(args):
-    from .campaign import CampaignStopped, run_campaign, write_campaign
+    from .campaigns.campaign import CampaignStopped, run_campaign, write_campaign
 
     try:
         res = run_campaign(args.scenario, args.runs, seed=args.seed, workers=args.workers,
@@ -481,7 +481,7 @@ def _report_campaign(args, res):
 
 
 def _cmd_compare(args):
-    from .compare import run_compare, table_text, write_compare
+    from .campaigns.compare import run_compare, table_text, write_compare
 
     res = run_compare(args.scenario, args.laws, args.runs, seed=args.seed,
                       workers=args.workers, scheduler=args.scheduler, sample=args.sample,
@@ -527,7 +527,7 @@ def _cmd_vehicle(args):
     import tempfile
     from pathlib import Path
 
-    from . import hull
+    from .model import hull
 
     out = Path(args.out)
     if out.exists():
@@ -674,7 +674,7 @@ def main(argv=None):
             if not _bad_input(exc):
                 raise
             if isinstance(exc, OSError):
-                from .outdir import os_error_line
+                from .io.outdir import os_error_line
 
                 message = os_error_line(exc)
             else:

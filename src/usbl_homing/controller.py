@@ -12,19 +12,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._jit import record_of
-from .baselines import LAW_BATISTA, N_BASELINE_STATE, default_baseline_gains
-from .checks import free_direction
-from .control_step import (A_E, A_GUARDED, A_RHO, A_VC_USED, C_INSIDE, C_STARTED,
-                           CURRENT_MODES, ESTIMATE_RATES, FREE_GIVEN, FREE_LEVEL, FREE_MINIMAL,
-                           N_AUX, N_COUNTERS, N_X, X_D2, X_E, X_VC, StepConfig, VehicleState,
-                           continuous_arrays, control_step_arrays)
-from .geometry import norm as norm3, quat_to_rotmat
-from .homing import gain_arrays, guard_current, reference_velocity
-from .observer import observer_derivative, observer_step
-from .sensors import no_sensor_noise
-from .usbl import estimate_position
-from .vehicle import VEHICLE_FIELDS, ParameterError
+from .core.jit import record_of
+from .control.baselines import LAW_BATISTA, N_BASELINE_STATE, default_baseline_gains
+from .checks import (TOL, free_direction, sampled_law_matrix, sampled_observer_matrix,
+                     sampled_surge_factor, spectral_radius)
+from .control.step import (A_E, A_GUARDED, A_RHO, A_VC_USED, C_INSIDE, C_STARTED,
+                   CURRENT_MODES, ESTIMATE_RATES, FREE_GIVEN, FREE_LEVEL, FREE_MINIMAL,
+                   N_AUX, N_COUNTERS, N_X, X_D2, X_E, X_VC, StepConfig, VehicleState,
+                   continuous_arrays, control_step_arrays)
+from .core.geometry import norm as norm3, quat_to_rotmat
+from .control.homing import gain_arrays, guard_current, reference_velocity
+from .control.observer import observer_derivative, observer_step
+from .sensing.sensors import no_sensor_noise
+from .model.usbl import estimate_position
+from .model.vehicle import VEHICLE_FIELDS, ParameterError
+from .scenario import FIELD
 
 # A quaternion further than this from unit norm is refused (float32 sources pass).
 QUAT_NORM_TOLERANCE = 1e-6
@@ -47,8 +49,6 @@ def _vector(name, value, n):
 # value the loader would refuse in a scenario is refused here too, naming the argument:
 # name -> (low, high, unit, what they come from).
 def _bounds():
-    from .scenario import FIELD
-
     def rng(key, scale=1.0):
         f = FIELD[key]
         return f.low * scale, f.high * scale, f.unit, key
@@ -332,9 +332,6 @@ class HomingController:
         checks (checks.sampled_radii): the discrete closed loops of the held surge force
         (k1), the held torque (K2, K3: Appendix E linearised) and, with the observer, (25)
         stepped at each call, each with a spectral radius at most 1."""
-        from .checks import (TOL, sampled_law_matrix, sampled_observer_matrix,
-                             sampled_surge_factor, spectral_radius)
-
         gains, vehicle = self._law_model
         radii = {"k1": abs(sampled_surge_factor(gains, vehicle, dt)),
                  "K2, K3 (Appendix E)": spectral_radius(sampled_law_matrix(gains, vehicle, dt))}
@@ -608,7 +605,6 @@ class CurrentObserver:
         return observer_derivative(state, e, v_r, omega, self.k_obs)
 
     def step(self, e, v_r, omega, dt):
-        from .checks import TOL, sampled_observer_matrix, spectral_radius
 
         dt = _in_bounds("dt", _positive("dt", dt))
         r = spectral_radius(sampled_observer_matrix(self.k_obs, dt))  # as the loader's check

@@ -15,15 +15,15 @@ from gymnasium import spaces
 
 from .controller import HomingController, Measurement
 from .checks import check_steps
-from .control_step import stop_count
-from .geometry import rotmat_to_quat
-from .layouts import L_E_FIX, L_HAVE_FIX, L_PENDING, L_RHO_PING, L_T_ARRIVAL, L_T_FIX
-from .runner import STATUSES, draw_random, initial_state, loop_config, plant_vehicle, verdict
+from .control.step import stop_count
+from .core.geometry import rotmat_to_quat
+from .core.layouts import L_E_FIX, L_HAVE_FIX, L_PENDING, L_RHO_PING, L_T_ARRIVAL, L_T_FIX
+from .engine.runner import STATUSES, draw_random, initial_state, loop_config, plant_vehicle, verdict
 from .scenario import FIELD, Scenario, ScenarioError, check_control_period, load_scenario
-from .sensors import M_RECEIVED, N_LINK, N_METRICS, onboard_measurements
-from .simulation import (BELIEVED_INSIDE, NOT_FINITE, TIME_OUT, current_derivatives,
-                         current_step_mean, deliver, ping, rk4_plant_inplace)
-from .vehicle import N_PLANT
+from .sensing.sensors import M_RECEIVED, N_LINK, N_METRICS, onboard_measurements
+from .engine.simulation import (BELIEVED_INSIDE, NOT_FINITE, TIME_OUT, current_derivatives,
+                                current_step_mean, deliver, ping, rk4_plant_inplace)
+from .model.vehicle import N_PLANT
 
 ENV_ID = "usbl-homing/Homing-v0"
 STATUSES = tuple(st for st in STATUSES if st != "interrupted")  # runner's, as an episode ends

@@ -16,14 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .plant_full import read_plant_section
-from .baselines import BASELINE_KEYS, LAWS, read_baseline
-from .usbl import ARRAY_PRESETS, MEASUREMENT_MODELS, ReceiverArray
-from .vehicle import ParameterError, Vehicle
+from .core.errors import ScenarioError  # noqa: F401 (public: usbl_homing.scenario.ScenarioError)
+from .model.current import current_pieces
+from .model.plant_full import PlantSpec, full_model_from_table, preset_full_model
+from .control.baselines import BASELINE_KEYS, LAWS, read_baseline
+from .model.usbl import ARRAY_PRESETS, MEASUREMENT_MODELS, ReceiverArray
+from .model.vehicle import ParameterError, Vehicle
 
 
-class ScenarioError(ValueError):
-    """A scenario that cannot be run: the message names the field and what is allowed."""
 
 
 # ---------------------------------------------------------------- presets on disk
@@ -674,7 +674,7 @@ class CurrentModel:
     x_0 ~ N(0, σ²), w_k ~ N(0, 1), drawn from the run's seeded generator. ``series``: the
     user's samples (times_s, velocities_ned), held at the ends. ``interpolation`` (series and
     gauss-markov): ``linear`` or ``cubic`` (a C² clamped spline; see
-    ``simulation.current_pieces``).
+    ``model.current.current_pieces``).
     """
 
     model: str = "constant"
@@ -687,7 +687,7 @@ class CurrentModel:
     interpolation: str = "linear"
 
     def table(self, t_max, rng=None):
-        """The samples, rows [t, v_n, v_e, v_d] (``simulation.current_pieces`` interpolates)."""
+        """The samples, rows [t, v_n, v_e, v_d] (``model.current.current_pieces`` interpolates)."""
         if self.model == "constant":
             return np.concatenate([[0.0], self.mean_ned])[None, :]
         if self.model == "series":
@@ -763,7 +763,6 @@ def _near_limit_warning(current, current_mode, gains, speed_c, r_min):
         return None
     between = ""
     if current.model == "series" and current.interpolation == "cubic":
-        from .simulation import current_pieces
         pieces = current_pieces(current.table(0.0), "cubic")
         tau = np.linspace(0.0, 1.0, 33)[:, None] * np.diff(pieces[:, 0])[None, :]  # 33 x K
         poly = [pieces[:-1, 1 + 3 * j:4 + 3 * j] for j in range(4)]  # K x 3 each
@@ -1312,6 +1311,66 @@ def _check_modes(data, mode, dt):
                 continue  # the continuous loop's control period is dt: nothing ignored
             raise ScenarioError(f"{f.key}: used only in simulation.mode = \"{f.modes[0]}\" "
                                 f"(this scenario is \"{mode}\"); remove it or change the mode")
+
+
+# ---------------------------------------------------------------- the truth plant
+
+def read_plant_section(plant, actuators, vehicle, mode, realism, base_dir="."):
+    """Read ``[plant] model`` and ``[actuators] model / fin_max_angle_deg /
+    fin_max_rate_degps`` (scenario sections, their Fields in scenario.FIELDS), with the
+    vehicle section for ``vehicle.preset``, ``vehicle.file`` or a user's ``[vehicle.full]``.
+    Returns a PlantSpec; raises ScenarioError naming the field."""
+    model = plant.get("model")
+    plant.finish()
+    act = actuators.get("model")
+    max_angle, max_rate = (actuators.get(k) for k in ("fin_max_angle_deg",
+                                                        "fin_max_rate_degps"))
+    given = "actuators.fin_max_angle_deg" if max_angle is not None else (
+        "actuators.fin_max_rate_degps" if max_rate is not None else None)
+    max_angle = None if max_angle is None else float(np.deg2rad(max_angle))
+    max_rate = None if max_rate is None else float(np.deg2rad(max_rate))
+    if model == "reduced" and act != "ideal":
+        raise ScenarioError("actuators.model: \"fins\" needs plant.model = \"full\" (fins "
+                            "act through the full model's u² force terms)")
+    if act != "fins" and given:
+        raise ScenarioError(f"{given}: only with actuators.model = \"fins\"")
+    if model == "reduced":
+        if vehicle.has("full"):
+            raise ScenarioError("vehicle.full: used only with plant.model = \"full\"")
+        return PlantSpec()
+    if act == "fins" and mode != "sampled":
+        raise ScenarioError("actuators.model: \"fins\" needs simulation.mode = \"sampled\" (fin "
+                            "angles are rate-limited states updated between plant steps)")
+    if realism.uncertainty > 0 or realism.fixed_factors:
+        raise ScenarioError("uncertainty.fraction: the parameter draws perturb the reduced "
+                            "plant only; with plant.model = \"full\" set it to 0 (the full "
+                            "model is itself the departure from the law's nominal model)")
+    if realism.use_accel:
+        raise ScenarioError("sensors.accelerometer: not available with plant.model = \"full\" "
+                            "(the accelerometer is modelled from the reduced plant)")
+    try:
+        if vehicle.has("full"):
+            full = full_model_from_table(vehicle.raw("full"), "vehicle.full")
+        elif vehicle.has("preset"):
+            full = preset_full_model(vehicle.raw("preset"))
+        elif vehicle.has("file"):
+            path = Path(base_dir) / vehicle.raw("file")
+            data = _vehicle_file(None, path)
+            if "full" not in data:
+                raise ScenarioError(f"vehicle.file: {path} has no [full] tables (needed by "
+                                    "plant.model = \"full\")")
+            full = full_model_from_table(data["full"], f"vehicle.file: {path}: full",
+                                         data.get("name", path.stem))
+        else:
+            raise ScenarioError("vehicle.full: required with plant.model = \"full\" (the "
+                                "preset's or your own coefficient tables)")
+    except ParameterError as exc:
+        raise ScenarioError(str(exc)) from None
+    if act == "fins" and not np.any(full.fins["uu"]):
+        raise ScenarioError("vehicle.full.fins: actuators.model = \"fins\" needs fin "
+                            "coefficients")
+    return PlantSpec(model=model, actuators=act, full=full, fin_max_angle=max_angle,
+                     fin_max_rate=max_rate)
 
 
 def _build(data, default_name, base_dir="."):

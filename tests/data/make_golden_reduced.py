@@ -7,9 +7,9 @@ monte-carlo/3 and paper-3/1 were remade when the sampled law's state (d20, ê(0)
 start from the first noisy fix instead of the true state."""
 import hashlib, json, subprocess, sys
 import numpy as np
-from usbl_homing.runner import simulate
+from usbl_homing.engine.runner import simulate
 from usbl_homing.scenario import load_scenario
-from usbl_homing.simulation import COLUMNS
+from usbl_homing.engine.simulation import COLUMNS
 commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                         text=True).stdout.strip()
 args = sys.argv[1:]

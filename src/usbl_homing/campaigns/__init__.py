@@ -1,0 +1,1 @@
+"""campaigns: see the README's architecture section."""

@@ -1,0 +1,1 @@
+"""control: see the README's architecture section."""

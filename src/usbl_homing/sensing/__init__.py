@@ -1,0 +1,1 @@
+"""sensing: see the README's architecture section."""
