@@ -9,7 +9,7 @@ same figures."""
 import argparse
 from pathlib import Path
 
-from usbl_homing import plots
+from usbl_homing.io import plots
 from usbl_homing.campaigns.campaign import run_campaign
 from usbl_homing.engine.runner import simulate
 from usbl_homing.scenario import load_scenario

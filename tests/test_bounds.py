@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from usbl_homing import bounds
-from usbl_homing import navigation as nav
+from usbl_homing.control import bounds
+from usbl_homing.control import navigation as nav
 from usbl_homing.rotations import skew
 from usbl_homing.sensing.sensors import direction_covariance
 from usbl_homing.model.usbl import ReceiverArray, estimate_position_from_times, hemisphere17, measure

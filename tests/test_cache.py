@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import usbl_homing
-from usbl_homing import _cache
+from usbl_homing.core import cache as _cache
 
 # One small compiled function, called from a fresh interpreter: its cache hits and misses.
 CODE = ("import json, numpy as np; from usbl_homing import rotations as r; "
@@ -68,4 +68,5 @@ def test_a_cache_directory_that_cannot_be_made_falls_back_to_numbas(tmp_path):
     env["USBL_HOMING_CACHE_DIR"] = str(tmp_path / "a-file" / "cache")  # under a file
     install_copy(tmp_path / "site")
     hits, misses, path = run(tmp_path / "site", env)
-    assert Path(path) == tmp_path / "site" / "usbl_homing" / "__pycache__"  # numba's in-tree
+    # numba's in-tree cache beside the function's file (quat_to_rotmat: core/geometry.py)
+    assert Path(path) == tmp_path / "site" / "usbl_homing" / "core" / "__pycache__"

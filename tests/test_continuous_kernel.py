@@ -135,7 +135,7 @@ def test_current_segment_is_numpys_searchsorted():
 def test_slices_do_not_change_a_continuous_run():
     """A continuous run in one slice equals the same run in the runner's slices (the kernel's
     state lives in RunState: the borrowed scratch is rebuilt each call)."""
-    from usbl_homing import simulation as S
+    from usbl_homing.engine import simulation as S
     from usbl_homing.engine.runner import initial_state
 
     sc = dataclasses.replace(load_scenario("paper-2"), t_max=40.0)

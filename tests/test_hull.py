@@ -9,7 +9,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from usbl_homing import hull
+from usbl_homing.model import hull
 from usbl_homing.cli import main
 from usbl_homing.scenario import load_scenario, preset_text, vehicle_text
 

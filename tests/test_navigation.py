@@ -8,7 +8,7 @@ import pytest
 from scipy.linalg import expm, solve_continuous_are, solve_discrete_are
 from scipy.spatial.transform import Rotation
 
-from usbl_homing import navigation as nav
+from usbl_homing.control import navigation as nav
 from usbl_homing.rotations import skew
 from usbl_homing.sensing.sensors import direction_covariance
 from usbl_homing.model.usbl import ReceiverArray, hemisphere17, measure

@@ -9,7 +9,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from usbl_homing import output
+from usbl_homing.io import output
 from usbl_homing.io.output import (CSV_READERS, CSV_WRITERS, csv_reader, csv_writer, read_csv,
                                 read_run, write_csv, write_npz)
 from usbl_homing.engine.runner import simulate

@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from usbl_homing import plots
+from usbl_homing.io import plots
 from usbl_homing.campaigns.campaign import run_campaign
 from usbl_homing.io.report import drawn_conditions, run_status
 from usbl_homing.engine.runner import simulate

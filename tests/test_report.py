@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest
 
-from usbl_homing import report
+from usbl_homing.io import report
 from usbl_homing.campaigns.campaign import run_campaign, write_campaign
 from usbl_homing.scenario import preset_text
 

@@ -198,6 +198,11 @@ def _damage(out, case):
         table.write_text(head + body[0] + body[0])
     elif case == "foreign run":
         table.write_text(head + body[0].replace(body[0].split(",")[0], "99", 1))
+    elif case == "a number with a control byte":  # found by the fuzz of test_fuzz.py
+        cells = body[0].split(",")
+        k = head.split(",").index("final_true_range_m")
+        cells[k] += "\x01"
+        table.write_text(head + ",".join(cells) + "".join(body[1:]))
     elif case == "corrupt settings":
         settings = out / "campaign-settings.json"
         settings.write_bytes(settings.read_bytes()[:40])
@@ -208,7 +213,8 @@ def _damage(out, case):
 
 
 DAMAGES = ["short row", "garbage row", "repeated header", "binary junk", "repeated row",
-           "foreign run", "corrupt settings", "settings not an object", "binary settings"]
+           "foreign run", "a number with a control byte", "corrupt settings",
+           "settings not an object", "binary settings"]
 
 
 @pytest.mark.parametrize("case", DAMAGES)

@@ -826,6 +826,9 @@ def _digest(entry):
     return entry.get("sha256", "?")[:12] if isinstance(entry, dict) else "none"
 
 
+TEXT_COLUMNS = ("status", "message")  # every other column of campaign.csv holds numbers
+
+
 def _read_rows(table, columns, settings):
     """The rows of campaign.csv, checked: the header must be this campaign's, every row one
     of its runs (run index and seed), once; a line cut by a kill is dropped. Returns (rows
@@ -874,6 +877,11 @@ def _read_rows(table, columns, settings):
             if row.get("status") not in STATUSES:
                 _refuse(f"{where}: status {_short(row.get('status'))} is not one of "
                         f"{', '.join(STATUSES)}")
+            bad = next((c for c, v in row.items() if c not in TEXT_COLUMNS
+                        and not (v is None or isinstance(v, (bool, int, float)))), None)
+            if bad is not None:  # what the aggregates and the report read as numbers
+                _refuse(f"{where}: {bad} = {_short(row[bad])} is not a number: repair the "
+                        "line or start a new campaign")
             if k in rows:
                 _refuse(f"{where} repeats run {k}: repair the file or start a new campaign")
             rows[k] = row
