@@ -161,7 +161,11 @@ def test_ctrl_c_on_the_command_line(tmp_path):
     assert proc.returncode == 130, stdout
     rows = read_csv_table(out / "campaign.csv")
     assert 3 <= len(rows) < 2000
-    assert json.loads((out / "campaign.json").read_text())["interrupted"] is True
+    agg = json.loads((out / "campaign.json").read_text())
+    assert agg["interrupted"] is True and agg["runs_done"] == len(rows)
+    # the runs in flight finished and were written: batches start in order, so the runs on
+    # disk are runs 0..n-1 with no gap (a dropped run would leave one)
+    assert sorted(int(r["run"]) for r in rows) == list(range(len(rows)))
 
 
 BAD = [

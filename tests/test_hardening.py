@@ -185,7 +185,7 @@ def test_rerun_replaces_every_file_and_refuses_foreign_dirs(tmp_path, capsys):
     assert (out / "trajectory.png").exists()
     assert main(["run", "close-range", "--out", str(out), "--no-plots"]) == 0
     assert sorted(p.name for p in out.iterdir() if p.name != ".usbl-homing-manifest.json") == [
-        "run.csv", "summary.json"]  # no stale PNG (the manifest: the output contract's)
+        "run.csv", "scenario.toml", "summary.json"]  # no stale PNG (the manifest: the output contract's)
     (out / "notes.txt").write_text("mine")
     assert main(["run", "close-range", "--out", str(out)]) == 2
     assert "notes.txt" in capsys.readouterr().err

@@ -73,7 +73,8 @@ def test_a_previous_run_is_replaced_and_a_file_added_to_it_is_refused(tmp_path, 
     assert sorted(manifest["files"]) == sorted(p.name for p in d.iterdir()
                                                if p.name != MANIFEST)
     assert main(["run", "close-range", "--out", str(d), "--no-plots"]) == 0
-    assert sorted(p.name for p in d.iterdir()) == [MANIFEST, "run.csv", "summary.json"]
+    assert sorted(p.name for p in d.iterdir()) == [MANIFEST, "run.csv", "scenario.toml",
+                                                  "summary.json"]
     (d / "holiday.png").write_bytes(b"mine")  # named like a figure, but not listed
     assert main(["run", "close-range", "--out", str(d), "--no-plots"]) == 2
     one_line_error(capsys, "--out", "holiday.png")

@@ -296,7 +296,10 @@ def _cmd_run(args):
     # signal while writing waits for the files to be complete
     with StopOnSignals((signal.SIGINT, signal.SIGTERM)) as stop:
         traj = simulate(sc, seed=args.seed, interruptible=True, stop=stop)
-        summary = write_run(args.out, traj, plots=not args.no_plots, log_format=log_format)
+        from .scenario import scenario_record
+
+        summary = write_run(args.out, traj, plots=not args.no_plots, log_format=log_format,
+                            record=scenario_record(sc, args.seed, _version()))
     _report_run(args, sc.name, summary, traj.exit_code)
     return traj.exit_code
 

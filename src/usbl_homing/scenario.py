@@ -1083,6 +1083,7 @@ class Scenario:
     plant: object = None  # plant_full.PlantSpec: [plant] model, [actuators] model
     law: str = "batista2009"  # controller.law: baselines.LAWS
     baseline: object = None  # baselines.BaselineGains (used by the baseline laws)
+    base_dir: str = "."  # the directory the file names of ``source`` are relative to
 
     @property
     def control_steps(self):
@@ -1508,6 +1509,7 @@ def _build(data, default_name, base_dir="."):
         k_obs=k_obs, current_estimate0_body=vc_hat0, mode=mode, dt=dt,
         control_period=control_period, t_max=t_max, stop_radius=stop_radius, r_min=r_min,
         log_every=log_every, realism=realism, random=random_spec, source=data,
+        base_dir=str(Path(base_dir).absolute()),
         estimate_rate=estimate_rate,
         stop_confirmations=stop_confirmations, plant=plant, law=law, baseline=baseline,
     )
@@ -1547,3 +1549,80 @@ def _check_perturbed_plant(sc):
         except ScenarioError as exc:
             raise ScenarioError(f"{field}: the perturbed plant is too fast for the step: "
                                 f"{exc}") from None
+
+
+# ---------------------------------------------------------------- the run's own record
+
+RECORD_NAME = "scenario.toml"
+
+
+def _toml_key(k):
+    return k if k and all(c.isalnum() or c in "_-" for c in k) else json.dumps(k)
+
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return ("nan" if v != v else "inf" if v == float("inf") else "-inf"
+                if v == -float("inf") else repr(v))  # repr: the double itself, round trip
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)  # its escapes are TOML's basic string's
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"no TOML form for {type(v).__name__}")
+
+
+def toml_text(data, header=()):
+    """``data`` (a parsed TOML document) written back as TOML that ``tomllib`` reads to the
+    same dict: every number as its shortest round-trip repr, tables as [a.b] headers."""
+    lines = [f"# {h}" if h else "#" for h in header]
+
+    def table(path, d):
+        plain = [(k, v) for k, v in d.items() if not isinstance(v, dict)]
+        subs = [(k, v) for k, v in d.items() if isinstance(v, dict)]
+        if path and (plain or not subs):
+            lines.extend(["", "[" + ".".join(_toml_key(k) for k in path) + "]"])
+        lines.extend(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in plain)
+        for k, v in subs:
+            table(path + [k], v)
+
+    table([], data)
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def scenario_record(sc, seed, version):
+    """What a run directory keeps of its scenario so that it rebuilds the run: (the text of
+    scenario.toml, {file name: bytes} of the files it names, copied beside it). The text is
+    the scenario as given (``sc.source``) with its name, every file it names pointing at its
+    copy, and in comments every other key of the field table with its default; the header
+    gives the seed and the package version: `usbl-homing run scenario.toml --seed S` in that
+    directory, with that version, writes the same run.csv (tests/test_run_record.py)."""
+    import copy
+
+    data = copy.deepcopy(sc.source)
+    data["name"] = sc.name
+    files = {}
+    veh = data.get("vehicle")
+    if isinstance(veh, dict) and isinstance(veh.get("file"), str):
+        path = Path(sc.base_dir) / veh["file"]
+        name = path.name if path.name != RECORD_NAME else f"vehicle-{path.name}"
+        files[name] = path.read_bytes()
+        veh["file"] = name
+    header = [f"The scenario of this run, written by usbl-homing {version}: seed {seed}.",
+              f"Rebuild the run: usbl-homing run {RECORD_NAME} --seed {seed} --out DIR",
+              "(the same run.csv, byte for byte, with this version on the same machine)."]
+    text = toml_text(data, header)
+    given = {f"{sec}.{k}" for sec, d in data.items() if isinstance(d, dict) for k in d}
+    defaults = [f for f in FIELDS if "." in f.key and f.key not in given
+                and f.default is not REQUIRED and f.default is not None and sc.mode in f.modes]
+    if defaults:
+        text += ("\n# Every other key of this version's field table, at its default (not "
+                 "given above):\n" + "".join(
+                     f"# {f.key} = {_toml_value(np.asarray(f.default).tolist() if isinstance(f.default, np.ndarray) else f.default)}\n"
+                     for f in defaults))
+    return text, files

@@ -357,12 +357,14 @@ def replace_dir(tmp, out):
     _replace_dir(Path(tmp), Path(out))
 
 
-def write_run(out_dir, traj, summary_extra=None, plots=True, log_format="csv"):
+def write_run(out_dir, traj, summary_extra=None, plots=True, log_format="csv", record=None):
     """Write run.csv, summary.json and (unless ``plots`` is False) the figures into a
     temporary directory beside ``out_dir``, then rename it into place (a rerun replaces all
     of the previous files, stale figures included; a directory holding files this package
     did not write is refused, see ``outdir``); return the summary dict. ``log_format``:
-    "csv" (run.csv) or "npz" (run.npz, see ``write_npz``)."""
+    "csv" (run.csv) or "npz" (run.npz, see ``write_npz``). ``record``: the run's own
+    scenario (``scenario.scenario_record``: its text and the files it names), written as
+    scenario.toml beside the log so the directory rebuilds the run."""
     out = check_out_dir(out_dir)
     with staged_dir(out, "run", what="writing a run") as tmp:
         if log_format == "npz":
@@ -372,6 +374,11 @@ def write_run(out_dir, traj, summary_extra=None, plots=True, log_format="csv"):
         summary = traj.summary()
         summary.update(summary_extra or {})
         write_json(tmp / "summary.json", summary)
+        if record is not None:
+            text, files = record
+            (tmp / "scenario.toml").write_text(text)
+            for name, data in files.items():
+                (tmp / name).write_bytes(data)
         if plots:
             from . import plots as plotting
 

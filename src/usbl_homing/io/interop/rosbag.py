@@ -291,6 +291,8 @@ def _transponders(run_dir, prefixes, scenario):
                                 f"({type(exc).__name__}: {_short(exc)})") from None
     if all(p in drawn for p in prefixes):
         return [drawn[p] for p in prefixes]
+    if scenario is None and (d / "scenario.toml").is_file():  # a run keeps its own
+        scenario = str(d / "scenario.toml")
     settings = d / "campaign-settings.json"  # a campaign keeps its parsed scenario
     if scenario is None and settings.is_file():
         source = _json_file(settings).get("scenario")
