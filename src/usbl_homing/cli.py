@@ -212,12 +212,9 @@ _nonnegative = _seed = _whole_number(0)
 
 
 def _version():
-    from importlib.metadata import PackageNotFoundError, version
+    from .core.version import package_version
 
-    try:
-        return version("usbl-homing")
-    except PackageNotFoundError:  # run from a source tree
-        return "unknown (not installed)"
+    return package_version()
 
 
 # ---------------------------------------------------------------- light commands (no numpy)

@@ -406,7 +406,7 @@ class ScenarioInput:
     def fingerprint(self):
         """What shapes the runs: sha256 of the parsed scenario (canonical JSON), of the bytes
         of every file it names, and the package version."""
-        from ..io.outdir import package_version
+        from ..core.version import package_version
 
         canon = json.dumps(self.source, sort_keys=True, default=str)
         files = {}

@@ -24,6 +24,8 @@ import threading
 from contextlib import contextmanager
 from pathlib import Path
 
+from ..core.version import package_version
+
 MANIFEST = ".usbl-homing-manifest.json"
 WRITTEN_BY = "usbl-homing"
 # temporaries: .NAME.tmp-PID-XXXX / .NAME.old-PID-XXXX beside a directory written whole,
@@ -34,15 +36,6 @@ _STAGING = re.compile(r"\.usbl-homing-(staging|probe)-(?P<pid>\d+)-[^/]*")
 
 class OutputError(OSError):
     """An output location that cannot be used: the message names the option."""
-
-
-def package_version():
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("usbl-homing")
-    except PackageNotFoundError:  # run from a source tree
-        return "unknown (not installed)"
 
 
 # ---------------------------------------------------------------- the manifest
