@@ -82,3 +82,22 @@ def test_export_works_from_the_run_directory_alone(tmp_path):
     run = tmp_path / "run"
     assert main(["-q", "run", str(src), "--out", str(run), "--no-plots"]) in (0, 1)
     assert main(["export", str(run), "--format", "rosbag2", "--out", str(tmp_path / "bag")]) == 0
+
+
+def test_a_campaign_directory_keeps_its_scenario_and_run_k_rebuilds_from_it(tmp_path):
+    """campaign writes scenario.toml too; `run scenario.toml --seed <run k's seed>` gives run
+    k's row (the run-k-equals-run contract, from the campaign's own record)."""
+    from usbl_homing.io.output import read_csv_table
+
+    src = _short("monte-carlo", 20.0, tmp_path)
+    camp = tmp_path / "camp"
+    assert main(["-q", "campaign", str(src), "--runs", "3", "--seed", "5", "--out", str(camp),
+                 "--no-plots", "--no-progress"]) == 0
+    assert (camp / "scenario.toml").is_file()
+    row = read_csv_table(camp / "campaign.csv")[2]
+    run = tmp_path / "run2"
+    assert main(["-q", "run", str(camp / "scenario.toml"), "--seed", str(int(row["seed"])),
+                 "--out", str(run), "--no-plots"]) in (0, 1)
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["status"] == row["status"]
+    assert summary["final_true_range_m"] == row["final_true_range_m"]

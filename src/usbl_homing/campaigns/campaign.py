@@ -31,6 +31,7 @@ import numpy as np
 
 from ..core.stats import success_interval  # noqa: F401 (re-exported)
 from ..io.outdir import OutputError
+from ..engine.runner import ROW_STATUSES as STATUSES
 from ..engine.runner import StopOnSignals, prepare_run, run_prepared
 from ..scenario import ScenarioError, load_scenario
 
@@ -137,7 +138,6 @@ def run_chunk(source, items, keep, log_period, files=None):
 
 
 PERCENTILES = (5, 25, 50, 75, 95)
-STATUSES = ("arrived", "stopped-short", "timeout", "diverged", "interrupted", "invalid")
 
 
 def percentiles(values):
@@ -948,6 +948,20 @@ def write_campaign(out_dir, result, plots=True):
             if not streamed:
                 write_csv_table(tmp / "campaign.csv", result.rows)
             write_json(tmp / "campaign.json", result.aggregates)
+            sc = getattr(result, "scenario", None)
+            if sc is not None:  # the campaign's own record, as a run's (scenario_record)
+                from ..core.version import package_version
+                from ..scenario import scenario_record
+
+                text, files = scenario_record(sc, (result.aggregates or {}).get("seed", 0),
+                                              package_version())
+                text = text.replace(
+                    "Rebuild the run: usbl-homing run scenario.toml --seed",
+                    "Run k of this campaign: usbl-homing run scenario.toml --seed (campaign.csv's "
+                    "seed of run k); the campaign: usbl-homing campaign scenario.toml --seed")
+                (tmp / "scenario.toml").write_text(text)
+                for name, data in files.items():
+                    (tmp / name).write_bytes(data)
             for k, data in sorted(getattr(result, "logs", {}).items()):
                 _write_log(tmp, k, data)
             figures = {}

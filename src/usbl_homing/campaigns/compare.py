@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..engine.runner import STOPPED
 from ..control.baselines import LAWS
 from .campaign import aggregate, percentiles, run_campaign, write_campaign
 from ..scenario import ScenarioError
@@ -26,7 +27,6 @@ from ..scenario import ScenarioError
 REFERENCE = "batista2009"
 CHANNELS = ("tau_u", "tau_p", "tau_q", "tau_r")
 JUDGED_OUT = ("interrupted", "invalid")  # rows without a verdict on the law
-STOPPED = ("arrived", "stopped-short")  # the vehicle believed it was inside the stop radius
 
 
 def parse_laws(text):

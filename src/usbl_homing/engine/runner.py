@@ -190,6 +190,9 @@ def initial_state(sc, cfg=None):
 
 # A run's verdict, judged on the truth (the stop rule itself is the vehicle's belief).
 STATUSES = ("arrived", "stopped-short", "timeout", "diverged", "interrupted")
+# A campaign row's: a run's, or "invalid" (a run whose draws could not be set up).
+ROW_STATUSES = STATUSES + ("invalid",)
+STOPPED = ("arrived", "stopped-short")  # the vehicle believed it was inside the stop radius
 EXIT_CODES = {"arrived": 0, "stopped-short": 1, "timeout": 1, "diverged": 3, "interrupted": 130}
 
 

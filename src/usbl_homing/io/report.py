@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from ..core.stats import success_interval
+from ..engine.runner import ROW_STATUSES as STATUSES
 
 CHANNEL_UNITS = {"tau_u": "N²·s", "tau_p": "N²·m²·s", "tau_q": "N²·m²·s", "tau_r": "N²·m²·s"}
-STATUSES = ("arrived", "stopped-short", "timeout", "diverged", "interrupted", "invalid")
 
 _CSS = """
 body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:1.5em auto;
