@@ -255,17 +255,24 @@ def check_steps(sc):
         check_sampled(sc)
 
 
-def sampled_radii(sc, T):
-    """{field: spectral radius} of the sampled loops' discrete closed loops at period T."""
-    out = {"controller.k1": abs(sampled_surge_factor(sc.gains, sc.law_vehicle, T)),
-           "controller.K2": spectral_radius(sampled_law_matrix(sc.gains, sc.law_vehicle,
-                                                                      T))}
-    if sc.current_mode == "observer":
-        ping = sc.realism.ping_period
-        every = 1 if ping is None else max(1, int(round(ping / sc.control_period)))
-        out["observer.k_obs"] = spectral_radius(sampled_observer_matrix(float(sc.k_obs), T,
-                                                                         every))
+def loop_radii(gains, vehicle, T, k_obs=None, fixes_every=1):
+    """{field: spectral radius} of the sampled loops' discrete closed loops at period T: the
+    held surge force (k1), the held torque (K2, K3), and with ``k_obs`` the observer stepped
+    at a fix every ``fixes_every`` periods (the loader's check and the step API's)."""
+    out = {"controller.k1": abs(sampled_surge_factor(gains, vehicle, T)),
+           "controller.K2": spectral_radius(sampled_law_matrix(gains, vehicle, T))}
+    if k_obs is not None:
+        out["observer.k_obs"] = spectral_radius(sampled_observer_matrix(float(k_obs), T,
+                                                                         fixes_every))
     return out
+
+
+def sampled_radii(sc, T):
+    """``loop_radii`` of a scenario's law, its observer (if on) with its ping period."""
+    ping = sc.realism.ping_period
+    every = 1 if ping is None else max(1, int(round(ping / sc.control_period)))
+    return loop_radii(sc.gains, sc.law_vehicle, T,
+                      sc.k_obs if sc.current_mode == "observer" else None, every)
 
 
 def check_sampled(sc):

@@ -14,8 +14,7 @@ import numpy as np
 
 from .core.jit import record_of
 from .control.baselines import LAW_BATISTA, N_BASELINE_STATE, default_baseline_gains
-from .checks import (TOL, free_direction, sampled_law_matrix, sampled_observer_matrix,
-                     sampled_surge_factor, spectral_radius)
+from .checks import TOL, free_direction, loop_radii, sampled_observer_matrix, spectral_radius
 from .control.step import (A_E, A_GUARDED, A_RHO, A_VC_USED, C_INSIDE, C_STARTED,
                    CURRENT_MODES, ESTIMATE_RATES, FREE_GIVEN, FREE_LEVEL, FREE_MINIMAL,
                    N_AUX, N_COUNTERS, N_X, X_D2, X_E, X_VC, StepConfig, VehicleState,
@@ -329,19 +328,17 @@ class HomingController:
 
     def _dt_problem(self, dt):
         """None, or what makes ``dt`` unstable as a control period: the loader's sampled-loop
-        checks (checks.sampled_radii): the discrete closed loops of the held surge force
-        (k1), the held torque (K2, K3: Appendix E linearised) and, with the observer, (25)
-        stepped at each call, each with a spectral radius at most 1."""
+        checks (checks.loop_radii, a fix at every call), each spectral radius at most 1."""
         gains, vehicle = self._law_model
-        radii = {"k1": abs(sampled_surge_factor(gains, vehicle, dt)),
-                 "K2, K3 (Appendix E)": spectral_radius(sampled_law_matrix(gains, vehicle, dt))}
-        if self.current == "observer":
-            radii["k_obs"] = spectral_radius(sampled_observer_matrix(self.k_obs, dt))
+        radii = loop_radii(gains, vehicle, dt, self.k_obs if self.current == "observer"
+                           else None)
+        names = {"controller.k1": "k1", "controller.K2": "K2, K3 (Appendix E)",
+                 "observer.k_obs": "k_obs"}
         for name, r in radii.items():
             if r > 1.0 + TOL:
-                return (f"the sampled loop of {name} held over dt = {dt:g} s has a discrete "
-                        f"closed loop of spectral radius {r:.4g} > 1 (unstable); use a "
-                        "shorter dt")
+                return (f"the sampled loop of {names[name]} held over dt = {dt:g} s has a "
+                        f"discrete closed loop of spectral radius {r:.4g} > 1 (unstable); use "
+                        "a shorter dt")
         return None
 
     def _check_dt(self, dt):

@@ -1595,13 +1595,14 @@ def toml_text(data, header=()):
     return "\n".join(lines).lstrip("\n") + "\n"
 
 
-def scenario_record(sc, seed, version):
+def scenario_record(sc, seed, version, rebuild=None):
     """What a run directory keeps of its scenario so that it rebuilds the run: (the text of
     scenario.toml, {file name: bytes} of the files it names, copied beside it). The text is
     the scenario as given (``sc.source``) with its name, every file it names pointing at its
     copy, and in comments every other key of the field table with its default; the header
     gives the seed and the package version: `usbl-homing run scenario.toml --seed S` in that
-    directory, with that version, writes the same run.csv (tests/test_run_record.py)."""
+    directory, with that version, writes the same run.csv (tests/test_run_record.py).
+    ``rebuild``: the header's lines on how to rebuild (a campaign's say it its way)."""
     import copy
 
     data = copy.deepcopy(sc.source)
@@ -1613,9 +1614,12 @@ def scenario_record(sc, seed, version):
         name = path.name if path.name != RECORD_NAME else f"vehicle-{path.name}"
         files[name] = path.read_bytes()
         veh["file"] = name
+    rebuild = rebuild or [f"Rebuild the run: usbl-homing run {RECORD_NAME} --seed {seed} "
+                          "--out DIR",
+                          "(the same run.csv, byte for byte, with this version on the same "
+                          "machine)."]
     header = [f"The scenario of this run, written by usbl-homing {version}: seed {seed}.",
-              f"Rebuild the run: usbl-homing run {RECORD_NAME} --seed {seed} --out DIR",
-              "(the same run.csv, byte for byte, with this version on the same machine)."]
+              *rebuild]
     text = toml_text(data, header)
     given = {f"{sec}.{k}" for sec, d in data.items() if isinstance(d, dict) for k in d}
     defaults = [f for f in FIELDS if "." in f.key and f.key not in given

@@ -953,12 +953,10 @@ def write_campaign(out_dir, result, plots=True):
                 from ..core.version import package_version
                 from ..scenario import scenario_record
 
-                text, files = scenario_record(sc, (result.aggregates or {}).get("seed", 0),
-                                              package_version())
-                text = text.replace(
-                    "Rebuild the run: usbl-homing run scenario.toml --seed",
-                    "Run k of this campaign: usbl-homing run scenario.toml --seed (campaign.csv's "
-                    "seed of run k); the campaign: usbl-homing campaign scenario.toml --seed")
+                seed = (result.aggregates or {}).get("seed", 0)
+                text, files = scenario_record(sc, seed, package_version(), rebuild=[
+                    f"The campaign: usbl-homing campaign scenario.toml --seed {seed} ...; run k:",
+                    "usbl-homing run scenario.toml --seed <campaign.csv's seed of run k>."])
                 (tmp / "scenario.toml").write_text(text)
                 for name, data in files.items():
                     (tmp / name).write_bytes(data)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..engine.runner import STOPPED
-from ..control.baselines import LAWS
+from ..control.baselines import LAWS, gains_used
 from .campaign import aggregate, percentiles, run_campaign, write_campaign
 from ..scenario import ScenarioError
 
@@ -146,8 +146,6 @@ COMPARE_PATTERNS = ("compare.csv", "compare.json", "compare.png", "report.html",
 def law_gains(sc):
     """Every gain a law flies with, designed or given: the paper's k1, K2, K3 (and k_obs
     with the observer); a baseline's [baseline] values (baselines.gains_used)."""
-    from ..control.baselines import gains_used
-
     if sc.law == "batista2009":
         out = {"k1": float(sc.gains.k1), "K2": np.asarray(sc.gains.K2).tolist(),
                "K3": np.asarray(sc.gains.K3).tolist(),

@@ -225,6 +225,15 @@ def minimal_rotation(a, b):
 
 # -- quaternions -----------------------------------------------------------------------------
 @njit
+def arr4(q):
+    """A quaternion (any indexable of 4) as a new array."""
+    out = np.empty(4)
+    for i in range(4):
+        out[i] = q[i]
+    return out
+
+
+@njit
 def quat_multiply(a, b):
     """Hamilton product a ⊗ b, scalar first (a new array)."""
     out = np.empty(4)
@@ -250,9 +259,7 @@ def renormalize_quat_at(x, o, st):
 @njit
 def quat_normalize(q):
     """q / |q| as a new array (``renormalize_quat_at``: NaN for a zero quaternion)."""
-    out = np.empty(4)
-    for i in range(4):
-        out[i] = q[i]
+    out = arr4(q)
     renormalize_quat_at(out, 0, 1)
     return out
 
@@ -268,11 +275,7 @@ def quat_rate_body(qw, qx, qy, qz, p, q, r):
 @njit
 def quat_derivative_body(q, omega):
     """``quat_rate_body`` as a new array."""
-    d = quat_rate_body(q[0], q[1], q[2], q[3], omega[0], omega[1], omega[2])
-    out = np.empty(4)
-    for i in range(4):
-        out[i] = d[i]
-    return out
+    return arr4(quat_rate_body(q[0], q[1], q[2], q[3], omega[0], omega[1], omega[2]))
 
 
 @njit
@@ -341,12 +344,8 @@ def quat_of_frame(c0, c1, c2):
 @njit
 def rotmat_to_quat(R):
     """``quat_of_frame`` of a 3x3 rotation matrix, as a new array."""
-    q = quat_of_frame((R[0, 0], R[1, 0], R[2, 0]), (R[0, 1], R[1, 1], R[2, 1]),
-                      (R[0, 2], R[1, 2], R[2, 2]))
-    out = np.empty(4)
-    for i in range(4):
-        out[i] = q[i]
-    return out
+    return arr4(quat_of_frame((R[0, 0], R[1, 0], R[2, 0]), (R[0, 1], R[1, 1], R[2, 1]),
+                              (R[0, 2], R[1, 2], R[2, 2])))
 
 
 @njit
